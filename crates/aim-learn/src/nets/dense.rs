@@ -1,0 +1,329 @@
+//! Hand-written MLP: forward, backward and Adam on plain `f32` slices, matrix products on `gemm`.
+//!
+//! Layout: activations row-major `[batch, features]`; layer `i` has `l{i}.weight` `[out, in]` and
+//! `l{i}.bias` `[out]` (PyTorch's layout), hidden layers ReLU, last layer [`OutAct`].
+
+use super::loss::{Loss, OutAct};
+use super::params::{torch_bound, Adam, AdamConfig, ParamSet};
+use super::rng::SplitMix64;
+use super::simd::multiversion;
+
+/// Parameter names and shapes of an MLP with layer widths `dims` (`[in, h1, .., out]`).
+pub(crate) fn mlp_params(dims: &[usize]) -> ParamSet {
+    let mut p = ParamSet::new();
+    for i in 0..dims.len() - 1 {
+        p.push_zeros(&format!("l{i}.weight"), &[dims[i + 1], dims[i]]);
+        p.push_zeros(&format!("l{i}.bias"), &[dims[i + 1]]);
+    }
+    p
+}
+
+/// PyTorch-like initialisation: weights and biases U(-1/sqrt(in), 1/sqrt(in)), layer by layer.
+pub(crate) fn mlp_init(dims: &[usize], seed: u64) -> ParamSet {
+    let mut p = mlp_params(dims);
+    let mut rng = SplitMix64::new(seed);
+    for i in 0..dims.len() - 1 {
+        let b = torch_bound(dims[i]);
+        p.fill_uniform(2 * i, b, &mut rng);
+        p.fill_uniform(2 * i + 1, b, &mut rng);
+    }
+    p
+}
+
+/// `C[m, n] = (acc ? C : 0) + A[m, k] * B[k, n]`; `C` row-major with row stride `ldc`, `A` and `B`
+/// given by pointer, row stride and column stride.
+///
+/// # Safety
+/// The pointers must cover the described matrices.
+#[allow(clippy::too_many_arguments)]
+unsafe fn matmul(
+    m: usize,
+    n: usize,
+    k: usize,
+    c: *mut f32,
+    ldc: usize,
+    acc: bool,
+    a: *const f32,
+    a_rs: usize,
+    a_cs: usize,
+    b: *const f32,
+    b_rs: usize,
+    b_cs: usize,
+) {
+    // Threads only pay off on large products; gemm splits over output blocks, not over k, so
+    // the result does not depend on the thread count.
+    let par = if m * n * k >= 1 << 18 {
+        gemm::Parallelism::Rayon(0)
+    } else {
+        gemm::Parallelism::None
+    };
+    unsafe {
+        gemm::gemm(
+            m,
+            n,
+            k,
+            c,
+            1,
+            ldc as isize,
+            acc,
+            a,
+            a_cs as isize,
+            a_rs as isize,
+            b,
+            b_cs as isize,
+            b_rs as isize,
+            1.0,
+            1.0,
+            false,
+            false,
+            false,
+            par,
+        )
+    }
+}
+
+multiversion! {
+    /// `y[j] = b[j] + dot(w[j, :], x)` for a row-major `w` `[y.len(), x.len()]`.
+    fn matvec(w: &[f32], b: &[f32], x: &[f32], y: &mut [f32]) {
+        let n_in = x.len();
+        for (j, yj) in y.iter_mut().enumerate() {
+            let row = &w[j * n_in..(j + 1) * n_in];
+            let mut acc = [0.0f32; 16];
+            let mut rc = row.chunks_exact(16);
+            let mut xc = x.chunks_exact(16);
+            for (r, xx) in (&mut rc).zip(&mut xc) {
+                for l in 0..16 {
+                    acc[l] += r[l] * xx[l];
+                }
+            }
+            let mut s = 0.0f32;
+            for (r, xx) in rc.remainder().iter().zip(xc.remainder()) {
+                s += r * xx;
+            }
+            // Fixed-order tree sum of the lanes.
+            for w8 in [8usize, 4, 2, 1] {
+                for l in 0..w8 {
+                    acc[l] += acc[l + w8];
+                }
+            }
+            *yj = b[j] + acc[0] + s;
+        }
+    }
+}
+
+multiversion! {
+    fn relu_inplace(x: &mut [f32]) {
+        for v in x.iter_mut() {
+            *v = v.max(0.0);
+        }
+    }
+}
+
+multiversion! {
+    /// `d *= (h > 0)`.
+    fn relu_mask(d: &mut [f32], h: &[f32]) {
+        for (dv, &hv) in d.iter_mut().zip(h) {
+            if hv <= 0.0 {
+                *dv = 0.0;
+            }
+        }
+    }
+}
+
+multiversion! {
+    /// `db[j] = sum over rows of dz[row, j]`, rows in order.
+    fn col_sums(dz: &[f32], db: &mut [f32]) {
+        let n = db.len();
+        db.fill(0.0);
+        for row in dz.chunks_exact(n) {
+            for (d, &v) in db.iter_mut().zip(row) {
+                *d += v;
+            }
+        }
+    }
+}
+
+fn apply_out_act(act: OutAct, y: &mut [f32]) {
+    if act == OutAct::Tanh {
+        for v in y.iter_mut() {
+            *v = v.tanh();
+        }
+    }
+}
+
+/// The hand-written MLP with its Adam state and reusable work buffers.
+#[derive(Debug, Clone)]
+pub(crate) struct NativeMlp {
+    pub dims: Vec<usize>,
+    pub out_act: OutAct,
+    pub params: ParamSet,
+    grad: Vec<f32>,
+    pub adam: Adam,
+    /// Post-activation outputs of every layer of the last training forward.
+    acts: Vec<Vec<f32>>,
+    /// Gradient buffers (two, swapped between layers).
+    dz: Vec<f32>,
+    dh: Vec<f32>,
+}
+
+impl NativeMlp {
+    pub fn new(dims: &[usize], out_act: OutAct, params: ParamSet, adam: AdamConfig) -> Self {
+        let n = params.len();
+        Self {
+            dims: dims.to_vec(),
+            out_act,
+            params,
+            grad: vec![0.0; n],
+            adam: Adam::new(adam, n),
+            acts: vec![Vec::new(); dims.len() - 1],
+            dz: Vec::new(),
+            dh: Vec::new(),
+        }
+    }
+
+    fn n_layers(&self) -> usize {
+        self.dims.len() - 1
+    }
+
+    /// Forward of a batch into `acts` (one buffer per layer).
+    fn forward_into(&self, x: &[f32], batch: usize, acts: &mut [Vec<f32>]) {
+        let nl = self.n_layers();
+        for l in 0..nl {
+            let (n_in, n_out) = (self.dims[l], self.dims[l + 1]);
+            let (before, rest) = acts.split_at_mut(l);
+            let input: &[f32] = if l == 0 { x } else { &before[l - 1] };
+            let out = &mut rest[0];
+            out.resize(batch * n_out, 0.0);
+            let w = self.params.get(2 * l);
+            let b = self.params.get(2 * l + 1);
+            if batch == 1 {
+                matvec(w, b, input, out);
+            } else {
+                for row in out.chunks_exact_mut(n_out) {
+                    row.copy_from_slice(b);
+                }
+                // Z = X W^T + b: W^T element (k, j) = w[j * n_in + k].
+                unsafe {
+                    matmul(
+                        batch,
+                        n_out,
+                        n_in,
+                        out.as_mut_ptr(),
+                        n_out,
+                        true,
+                        input.as_ptr(),
+                        n_in,
+                        1,
+                        w.as_ptr(),
+                        1,
+                        n_in,
+                    );
+                }
+            }
+            if l + 1 < nl {
+                relu_inplace(out);
+            } else {
+                apply_out_act(self.out_act, out);
+            }
+        }
+    }
+
+    /// Outputs `[batch, out]` for inputs `[batch, in]`.
+    pub fn forward(&self, x: &[f32], batch: usize) -> Vec<f32> {
+        assert_eq!(x.len(), batch * self.dims[0], "input length is not batch x {}", self.dims[0]);
+        let mut acts = vec![Vec::new(); self.n_layers()];
+        self.forward_into(x, batch, &mut acts);
+        acts.pop().unwrap()
+    }
+
+    /// Loss and parameter gradient (into `self.grad`), no update.
+    pub fn loss_and_grad(&mut self, x: &[f32], batch: usize, loss: &Loss) -> f64 {
+        let nl = self.n_layers();
+        let n_out = self.dims[nl];
+        assert_eq!(x.len(), batch * self.dims[0], "input length is not batch x {}", self.dims[0]);
+        loss.check(batch, n_out);
+        let mut acts = std::mem::take(&mut self.acts);
+        self.forward_into(x, batch, &mut acts);
+        let mut dz = std::mem::take(&mut self.dz);
+        let mut dh = std::mem::take(&mut self.dh);
+        dz.resize(batch * n_out, 0.0);
+        let y = &acts[nl - 1];
+        let mut total = 0.0f64;
+        for i in 0..batch {
+            let yr = &y[i * n_out..(i + 1) * n_out];
+            let dr = &mut dz[i * n_out..(i + 1) * n_out];
+            total += loss.row(i, batch, yr, dr);
+            if self.out_act == OutAct::Tanh {
+                for (d, &v) in dr.iter_mut().zip(yr) {
+                    *d *= 1.0 - v * v;
+                }
+            }
+        }
+        for l in (0..nl).rev() {
+            let (n_in, n_o) = (self.dims[l], self.dims[l + 1]);
+            let input: &[f32] = if l == 0 { x } else { &acts[l - 1] };
+            let (gw, gb) = {
+                let sw = &self.params.specs[2 * l];
+                let sb = &self.params.specs[2 * l + 1];
+                (sw.offset, sb.offset)
+            };
+            // dW = dZ^T X: dZ^T element (j, b) = dz[b * n_o + j].
+            unsafe {
+                matmul(
+                    n_o,
+                    n_in,
+                    batch,
+                    self.grad.as_mut_ptr().add(gw),
+                    n_in,
+                    false,
+                    dz.as_ptr(),
+                    1,
+                    n_o,
+                    input.as_ptr(),
+                    n_in,
+                    1,
+                );
+            }
+            col_sums(&dz, &mut self.grad[gb..gb + n_o]);
+            if l > 0 {
+                // dH = dZ W, then through the ReLU.
+                dh.resize(batch * n_in, 0.0);
+                let w = self.params.get(2 * l);
+                unsafe {
+                    matmul(
+                        batch,
+                        n_in,
+                        n_o,
+                        dh.as_mut_ptr(),
+                        n_in,
+                        false,
+                        dz.as_ptr(),
+                        n_o,
+                        1,
+                        w.as_ptr(),
+                        n_in,
+                        1,
+                    );
+                }
+                relu_mask(&mut dh, &acts[l - 1]);
+                std::mem::swap(&mut dz, &mut dh);
+            }
+        }
+        self.acts = acts;
+        self.dz = dz;
+        self.dh = dh;
+        total
+    }
+
+    /// Gradient of the last [`NativeMlp::loss_and_grad`].
+    pub fn grad(&self) -> &[f32] {
+        &self.grad
+    }
+
+    /// One training step: forward, backward, Adam. Returns the loss before the update.
+    pub fn step(&mut self, x: &[f32], batch: usize, loss: &Loss) -> f32 {
+        let l = self.loss_and_grad(x, batch, loss);
+        self.adam.step(&mut self.params.data, &self.grad);
+        l as f32
+    }
+}
