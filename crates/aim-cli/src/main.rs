@@ -1,1 +1,58 @@
-fn main() {}
+//! `aim`: robot-gated interactive imitation learning from the command line.
+//!
+//! The binary only connects the libraries: each subcommand lives in `commands/<name>.rs` with its
+//! clap arguments and a `run` function. `main` prints an error once, with its cause chain, and
+//! exits with status 2; a command that ran but found failures (e.g. fixtures that differ) exits 1.
+
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+
+mod commands;
+mod output;
+
+/// Robot-gated interactive imitation learning: AIM, its baselines, native environments.
+#[derive(Debug, Parser)]
+#[command(name = "aim", version, about, propagate_version = true)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// List the registered environments and their spaces.
+    Envs(commands::envs::Args),
+    /// MiniGrid tools (conformance against recordings of the Python package).
+    #[command(subcommand)]
+    Minigrid(commands::minigrid::Command),
+    /// Experts that stand in for humans.
+    #[command(subcommand)]
+    Expert(commands::expert::Command),
+    /// Draw an environment top-down (PNG, or text in the terminal).
+    Render(commands::render::Args),
+    /// Speed benchmarks.
+    #[command(subcommand)]
+    Bench(commands::bench::Command),
+}
+
+fn run() -> anyhow::Result<ExitCode> {
+    let cli = Cli::parse();
+    match cli.command {
+        Command::Envs(args) => commands::envs::run(args),
+        Command::Minigrid(cmd) => commands::minigrid::run(cmd),
+        Command::Expert(cmd) => commands::expert::run(cmd),
+        Command::Render(args) => commands::render::run(args),
+        Command::Bench(cmd) => commands::bench::run(cmd),
+    }
+}
+
+fn main() -> ExitCode {
+    match run() {
+        Ok(code) => code,
+        Err(err) => {
+            eprintln!("error: {err:#}");
+            ExitCode::from(2)
+        }
+    }
+}

@@ -55,10 +55,13 @@ pub fn render(env: &MiniGrid, tile: usize) -> RgbImage {
                             img.fill(px + t(0.92), py + t(0.04), px + t(0.96), py + t(0.96), [0, 0, 0]);
                         }
                         DoorState::Closed | DoorState::Locked => {
+                            // MiniGrid draws a black inside; a dark shade of the colour keeps
+                            // grey doors visible against grey walls.
+                            let dark = c.map(|v| (v as f64 * 0.45) as u8);
                             img.fill(px, py, px + tile, py + tile, c);
                             img.fill(px + t(0.04), py + t(0.04), px + t(0.96), py + t(0.96), [0, 0, 0]);
                             img.fill(px + t(0.08), py + t(0.08), px + t(0.92), py + t(0.92), c);
-                            img.fill(px + t(0.12), py + t(0.12), px + t(0.88), py + t(0.88), [0, 0, 0]);
+                            img.fill(px + t(0.12), py + t(0.12), px + t(0.88), py + t(0.88), dark);
                             if state == DoorState::Closed {
                                 // The handle.
                                 img.fill(px + t(0.70), py + t(0.45), px + t(0.82), py + t(0.55), c);

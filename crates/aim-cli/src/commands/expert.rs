@@ -1,0 +1,86 @@
+//! `aim expert eval`: how well an expert does on its own.
+
+use std::process::ExitCode;
+
+use aim_envs::minigrid::{BfsExpert, MiniGrid};
+use aim_envs::{Action, Env};
+use anyhow::Context;
+
+#[derive(Debug, clap::Subcommand)]
+pub enum Command {
+    /// Run an expert alone for N episodes (seeds S, S+1, ...) and report its figures.
+    Eval(EvalArgs),
+}
+
+#[derive(Debug, clap::Args)]
+pub struct EvalArgs {
+    /// Environment id (see `aim envs`).
+    #[arg(long)]
+    env: String,
+    /// Number of episodes.
+    #[arg(long, default_value_t = 100, allow_negative_numbers = true, value_parser = clap::value_parser!(u64).range(1..))]
+    episodes: u64,
+    /// Seed of the first episode; episode i is reset with seed + i.
+    #[arg(long, default_value_t = 0, allow_negative_numbers = true)]
+    seed: u64,
+    /// Print one JSON object instead of text.
+    #[arg(long)]
+    json: bool,
+}
+
+/// Figures of an evaluation.
+#[derive(Debug, serde::Serialize)]
+pub struct EvalReport {
+    pub env: String,
+    pub expert: &'static str,
+    pub episodes: u64,
+    pub success_rate: f64,
+    pub mean_return: f64,
+    pub mean_length: f64,
+}
+
+pub fn run(cmd: Command) -> anyhow::Result<ExitCode> {
+    let Command::Eval(args) = cmd;
+    let mut env = super::make_env(&args.env)?;
+    args.seed.checked_add(args.episodes).with_context(|| format!("--seed {} plus --episodes {} overflows a 64-bit seed", args.seed, args.episodes))?;
+    if env.unwrapped().downcast_ref::<MiniGrid>().is_none() {
+        anyhow::bail!("no expert for `{}` yet: experts exist for the MiniGrid environments", args.env);
+    }
+    let mut expert = BfsExpert::new();
+    let (mut successes, mut total_return, mut total_len) = (0u64, 0.0f64, 0u64);
+    for i in 0..args.episodes {
+        let seed = args.seed + i;
+        env.reset(Some(seed));
+        loop {
+            let grid: &MiniGrid = env.unwrapped().downcast_ref().expect("checked above");
+            let action = expert.act(grid).with_context(|| format!("the expert finds no path to the goal (seed {seed})"))?;
+            let step = env.step(&Action::Discrete(action as usize))?;
+            total_return += step.reward;
+            total_len += 1;
+            if step.info.success {
+                successes += 1;
+            }
+            if step.done() {
+                break;
+            }
+        }
+    }
+    let n = args.episodes as f64;
+    let report = EvalReport {
+        env: args.env.clone(),
+        expert: "bfs",
+        episodes: args.episodes,
+        success_rate: successes as f64 / n,
+        mean_return: total_return / n,
+        mean_length: total_len as f64 / n,
+    };
+    if args.json {
+        crate::output::print_json(&report)?;
+    } else {
+        println!("{} expert on {}, {} episodes (seeds {}..{})", report.expert, report.env, report.episodes, args.seed, args.seed + args.episodes - 1);
+        println!("success rate  {:.3}", report.success_rate);
+        println!("mean return   {:.4}", report.mean_return);
+        println!("mean length   {:.2}", report.mean_length);
+    }
+    Ok(ExitCode::SUCCESS)
+}

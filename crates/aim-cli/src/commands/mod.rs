@@ -1,0 +1,12 @@
+//! One module per subcommand.
+
+pub mod bench;
+pub mod envs;
+pub mod expert;
+pub mod minigrid;
+pub mod render;
+
+/// Makes an environment from its id, with the registry's error (known ids, a suggestion).
+pub fn make_env(id: &str) -> anyhow::Result<Box<dyn aim_envs::Env>> {
+    Ok(aim_envs::make(id)?)
+}
