@@ -711,6 +711,63 @@ mod tests {
         assert_eq!(oa, ob);
     }
 
+    /// Recorded from the Python package (minigrid 3.2.0, numpy 2.4.6): `reset(seed=s)` then
+    /// `reset()` three times, agent position, direction (and goal for MultiRoom) after each.
+    #[test]
+    fn unseeded_resets_continue_the_stream_like_python() {
+        let mut mr = registry::make("MiniGrid-MultiRoom-N6-S6-v0").unwrap();
+        let expected = [((18, 3), 0, (15, 19)), ((19, 10), 2, (5, 4)), ((11, 4), 1, (12, 10)), ((13, 12), 2, (22, 14))];
+        for (i, want) in expected.iter().enumerate() {
+            mr.reset(if i == 0 { Some(5) } else { None });
+            let g: &MiniGrid = mr.unwrapped().downcast_ref().unwrap();
+            assert_eq!((g.agent_pos(), g.agent_dir(), g.goal_pos()), *want, "MultiRoom reset {i}");
+        }
+        let mut fr = registry::make("MiniGrid-FourRooms-v0").unwrap();
+        let expected = [((17, 4), 1), ((17, 8), 1), ((5, 4), 0)];
+        for (i, want) in expected.iter().enumerate() {
+            fr.reset(if i == 0 { Some(123) } else { None });
+            let g: &MiniGrid = fr.unwrapped().downcast_ref().unwrap();
+            assert_eq!((g.agent_pos(), g.agent_dir()), *want, "FourRooms reset {i}");
+        }
+    }
+
+    #[test]
+    fn paper_actions_and_frame_stack() {
+        use crate::registry::{make_with, ActionSet, MakeOptions};
+        let mut plain = registry::make("MiniGrid-MultiRoom-N6-S6-v0").unwrap();
+        let mut env = make_with("MiniGrid-MultiRoom-N6-S6-v0", &MakeOptions { actions: ActionSet::Paper, frame_stack: 3 }).unwrap();
+        assert_eq!(env.action_space(), Space::Discrete { n: 4 });
+        assert_eq!(env.observation_space().flat_dim(), 7 * 7 * 9);
+        let (first, _) = env.reset(Some(2));
+        let (p0, _) = plain.reset(Some(2));
+        let (Observation::Grid(s), Observation::Grid(p)) = (&first, &p0) else { panic!() };
+        // After reset every frame is the first observation.
+        for cell in 0..49 {
+            for f in 0..3 {
+                assert_eq!(s.image[cell * 9 + f * 3..cell * 9 + f * 3 + 3], p.image[cell * 3..cell * 3 + 3]);
+            }
+        }
+        let mut history = vec![p.image.clone()];
+        for t in 0..10u64 {
+            let a = (crate::rng::splitmix64(t) % 4) as usize;
+            let st = env.step(&Action::Discrete(a)).unwrap();
+            let sp = plain.step(&Action::Discrete(PAPER_ACTIONS[a])).unwrap();
+            assert_eq!(st.reward, sp.reward);
+            let (Observation::Grid(s), Observation::Grid(p)) = (&st.obs, &sp.obs) else { panic!() };
+            history.push(p.image.clone());
+            // Frames oldest first; the newest is the plain observation.
+            let n = history.len();
+            for cell in 0..49 {
+                assert_eq!(s.image[cell * 9 + 6..cell * 9 + 9], p.image[cell * 3..cell * 3 + 3]);
+                if n >= 3 {
+                    assert_eq!(s.image[cell * 9..cell * 9 + 3], history[n - 3][cell * 3..cell * 3 + 3]);
+                }
+            }
+        }
+        assert!(env.step(&Action::Discrete(4)).is_err());
+        assert!(make_with("MiniGrid-FourRooms-v0", &MakeOptions { actions: ActionSet::Full, frame_stack: 0 }).is_err());
+    }
+
     #[test]
     fn out_of_range_action_is_an_error() {
         let mut env = registry::make("MiniGrid-FourRooms-v0").unwrap();
