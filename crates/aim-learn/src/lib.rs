@@ -1,1 +1,13 @@
-pub fn x(){}
+//! Learning components of the AIM reference implementation.
+//!
+//! [`nets`]: the policy and proxy-Q networks with their training steps (hand-written kernels, with
+//! burn 0.22 flex as the reference engine). [`bench`]: the network speed benchmark behind
+//! `aim bench nn`.
+
+pub mod bench;
+pub mod nets;
+
+pub use nets::{
+    images_to_input, init_threads, AdamConfig, Categorical, CnnConfig, Engine, GridCnn, MlpConfig,
+    NetError, ParamSet, PolicyMlp, QMlp, SplitMix64, UniformRng,
+};

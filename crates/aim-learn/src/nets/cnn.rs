@@ -521,6 +521,7 @@ impl NativeCnn {
         losses.iter().sum()
     }
 
+    #[cfg(test)]
     pub fn grad(&self) -> &[f32] {
         &self.grad
     }

@@ -316,6 +316,7 @@ impl NativeMlp {
     }
 
     /// Gradient of the last [`NativeMlp::loss_and_grad`].
+    #[cfg(test)]
     pub fn grad(&self) -> &[f32] {
         &self.grad
     }

@@ -1,0 +1,550 @@
+//! Networks for AIM behind one small interface: the algorithms never touch burn.
+//!
+//! - [`PolicyMlp`]: obs -> 256 -> 256 -> act, ReLU, tanh output; BC by MSE.
+//! - [`QMlp`]: proxy Q for continuous actions, concat(obs, action) -> 256 -> 256 -> 1.
+//! - [`GridCnn`]: the paper's MiniGrid CNN, as a categorical policy (cross-entropy) or as a
+//!   discrete proxy Q (one output per action).
+//!
+//! Each network owns its Adam optimizer ([`AdamConfig`], PyTorch defaults). Two engines compute
+//! the same functions: [`Engine::Native`] (hand-written kernels, the default, fast on small
+//! networks) and [`Engine::Burn`] (burn 0.22 flex backend, the reference). Weights start from a
+//! seed by our own generator, so both engines start from the same numbers, and are saved as
+//! safetensors with PyTorch names and layouts (`l0.weight` `[out, in]`, `conv1.weight`
+//! `[out, in, 2, 2]`).
+//!
+//! A target network is a `clone()` of the online network, moved with
+//! [`QMlp::soft_update`] / [`GridCnn::soft_update`].
+
+mod burn_ref;
+mod categorical;
+mod cnn;
+mod dense;
+mod error;
+mod loss;
+mod params;
+mod rng;
+pub(crate) mod simd;
+#[cfg(test)]
+mod tests;
+
+pub use categorical::Categorical;
+pub use cnn::GRID;
+pub use error::NetError;
+pub use params::{AdamConfig, ParamSet, ParamSpec};
+pub use rng::{SplitMix64, UniformRng};
+
+use burn_ref::{BurnCnn, BurnMlp};
+use cnn::NativeCnn;
+use dense::NativeMlp;
+use loss::{Loss, OutAct};
+use std::path::Path;
+
+/// Which implementation computes a network.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+pub enum Engine {
+    /// Hand-written kernels on `f32` slices (AVX-512/AVX2 dispatch, rayon over the batch).
+    #[default]
+    Native,
+    /// burn 0.22.1, flex backend (autodiff for training, `valid()` copies for acting).
+    Burn,
+}
+
+/// Sets the number of threads of the (global rayon) pool used by both engines.
+///
+/// Call it once, before the first network call; `None` takes `RAYON_NUM_THREADS` or else the
+/// number of CPUs. Returns the thread count in effect (later calls cannot change it). The
+/// native engine's results do not depend on the thread count; burn's may.
+pub fn init_threads(n: Option<usize>) -> usize {
+    let mut b = rayon::ThreadPoolBuilder::new();
+    if let Some(n) = n {
+        b = b.num_threads(n);
+    }
+    let _ = b.build_global();
+    rayon::current_num_threads()
+}
+
+/// Configuration of an MLP ([`PolicyMlp`] or [`QMlp`]).
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct MlpConfig {
+    /// Observation size.
+    pub obs_dim: usize,
+    /// Action size.
+    pub act_dim: usize,
+    /// Hidden layer widths (paper: `[256, 256]`).
+    pub hidden: Vec<usize>,
+    /// Optimizer.
+    pub adam: AdamConfig,
+    /// Implementation.
+    pub engine: Engine,
+}
+
+impl MlpConfig {
+    /// Two hidden layers of 256, Adam lr 1e-4, native engine.
+    pub fn new(obs_dim: usize, act_dim: usize) -> Self {
+        Self { obs_dim, act_dim, hidden: vec![256, 256], adam: AdamConfig::default(), engine: Engine::Native }
+    }
+
+    /// Replaces the hidden widths.
+    pub fn with_hidden(mut self, hidden: &[usize]) -> Self {
+        self.hidden = hidden.to_vec();
+        self
+    }
+
+    /// Replaces the learning rate.
+    pub fn with_lr(mut self, lr: f32) -> Self {
+        self.adam.lr = lr;
+        self
+    }
+
+    /// Replaces the engine.
+    pub fn with_engine(mut self, engine: Engine) -> Self {
+        self.engine = engine;
+        self
+    }
+}
+
+/// Configuration of a [`GridCnn`].
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct CnnConfig {
+    /// Input channels: 3 per stacked frame.
+    pub channels: usize,
+    /// Outputs: discrete actions (logits, or Q values).
+    pub n_outputs: usize,
+    /// Optimizer.
+    pub adam: AdamConfig,
+    /// Implementation.
+    pub engine: Engine,
+}
+
+impl CnnConfig {
+    /// Adam lr 1e-4, native engine.
+    pub fn new(channels: usize, n_outputs: usize) -> Self {
+        Self { channels, n_outputs, adam: AdamConfig::default(), engine: Engine::Native }
+    }
+
+    /// Replaces the learning rate.
+    pub fn with_lr(mut self, lr: f32) -> Self {
+        self.adam.lr = lr;
+        self
+    }
+
+    /// Replaces the engine.
+    pub fn with_engine(mut self, engine: Engine) -> Self {
+        self.engine = engine;
+        self
+    }
+}
+
+/// An MLP with either engine (shared by [`PolicyMlp`] and [`QMlp`]).
+#[derive(Clone)]
+enum MlpCore {
+    Native(NativeMlp),
+    Burn(Box<BurnMlp>, ParamSet),
+}
+
+impl MlpCore {
+    fn new(dims: &[usize], out_act: OutAct, cfg: &MlpConfig, seed: u64) -> Self {
+        assert!(dims.iter().all(|&d| d > 0), "layer widths must be positive: {dims:?}");
+        let p = dense::mlp_init(dims, seed);
+        match cfg.engine {
+            Engine::Native => MlpCore::Native(NativeMlp::new(dims, out_act, p, cfg.adam)),
+            Engine::Burn => {
+                MlpCore::Burn(Box::new(BurnMlp::new(dims, out_act, &p, cfg.adam)), p)
+            }
+        }
+    }
+
+    fn forward(&self, x: &[f32], batch: usize) -> Vec<f32> {
+        match self {
+            MlpCore::Native(m) => m.forward(x, batch),
+            MlpCore::Burn(m, _) => m.forward(x, batch),
+        }
+    }
+
+    fn step(&mut self, x: &[f32], batch: usize, loss: &Loss) -> f32 {
+        match self {
+            MlpCore::Native(m) => m.step(x, batch, loss),
+            MlpCore::Burn(m, _) => m.step(x, batch, loss),
+        }
+    }
+
+    fn params(&self) -> ParamSet {
+        match self {
+            MlpCore::Native(m) => m.params.clone(),
+            MlpCore::Burn(m, p) => {
+                let mut p = p.clone();
+                m.export(&mut p);
+                p
+            }
+        }
+    }
+
+    /// Replaces the weights (same names and shapes) and resets the optimizer.
+    fn set_params(&mut self, p: ParamSet) {
+        match self {
+            MlpCore::Native(m) => {
+                assert_eq!(m.params.specs, p.specs);
+                m.params = p;
+                m.adam.reset();
+            }
+            MlpCore::Burn(m, template) => {
+                assert_eq!(template.specs, p.specs);
+                let (dims, act, cfg) = (m.dims().to_vec(), m.out_act(), m.adam_cfg());
+                **m = BurnMlp::new(&dims, act, &p, cfg);
+            }
+        }
+    }
+
+    fn soft_update(&mut self, online: &MlpCore, tau: f32) {
+        match (self, online) {
+            (MlpCore::Native(t), MlpCore::Native(o)) => t.params.soft_update_from(&o.params, tau),
+            (t, o) => {
+                let mut p = t.params();
+                p.soft_update_from(&o.params(), tau);
+                t.set_params(p);
+            }
+        }
+    }
+
+    fn set_lr(&mut self, lr: f32) {
+        match self {
+            MlpCore::Native(m) => m.adam.cfg.lr = lr,
+            MlpCore::Burn(m, _) => m.set_lr(lr),
+        }
+    }
+
+    fn load(&mut self, path: &Path) -> Result<(), NetError> {
+        let mut p = self.params();
+        p.load(path)?;
+        self.set_params(p);
+        Ok(())
+    }
+}
+
+fn batch_of(len: usize, per: usize, what: &str) -> usize {
+    assert!(per > 0 && len % per == 0, "{what}: length {len} is not a multiple of {per}");
+    len / per
+}
+
+/// Deterministic continuous policy: obs -> hidden (ReLU) -> act, tanh output.
+#[derive(Clone)]
+pub struct PolicyMlp {
+    cfg: MlpConfig,
+    core: MlpCore,
+}
+
+impl PolicyMlp {
+    /// A network initialised from `seed` (PyTorch-like init; same seed, same weights, either engine).
+    pub fn new(cfg: &MlpConfig, seed: u64) -> Self {
+        let mut dims = vec![cfg.obs_dim];
+        dims.extend(&cfg.hidden);
+        dims.push(cfg.act_dim);
+        Self { cfg: cfg.clone(), core: MlpCore::new(&dims, OutAct::Tanh, cfg, seed) }
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &MlpConfig {
+        &self.cfg
+    }
+
+    /// Action for one observation.
+    pub fn act(&self, obs: &[f32]) -> Vec<f32> {
+        assert_eq!(obs.len(), self.cfg.obs_dim, "observation size");
+        self.core.forward(obs, 1)
+    }
+
+    /// Actions `[batch, act_dim]` for observations `[batch, obs_dim]` (batch from the length).
+    pub fn forward(&self, obs: &[f32]) -> Vec<f32> {
+        let b = batch_of(obs.len(), self.cfg.obs_dim, "observations");
+        self.core.forward(obs, b)
+    }
+
+    /// One Adam step on the BC loss `mean((pi(s) - target)^2)` over batch and action dims
+    /// (PyTorch `mse_loss`). Returns the loss before the step.
+    pub fn bc_step(&mut self, obs: &[f32], target: &[f32]) -> f32 {
+        let b = batch_of(obs.len(), self.cfg.obs_dim, "observations");
+        self.core.step(obs, b, &Loss::Mse { target })
+    }
+
+    /// Copy of the weights.
+    pub fn params(&self) -> ParamSet {
+        self.core.params()
+    }
+
+    /// Changes the learning rate.
+    pub fn set_lr(&mut self, lr: f32) {
+        self.core.set_lr(lr);
+    }
+
+    /// Saves the weights (safetensors).
+    pub fn save(&self, path: impl AsRef<Path>) -> Result<(), NetError> {
+        self.params().save(path.as_ref())
+    }
+
+    /// Loads weights saved by a network of the same configuration; resets the optimizer.
+    pub fn load(&mut self, path: impl AsRef<Path>) -> Result<(), NetError> {
+        self.core.load(path.as_ref())
+    }
+
+    /// `self = tau * online + (1 - tau) * self` on the weights (not the optimizer).
+    pub fn soft_update(&mut self, online: &PolicyMlp, tau: f32) {
+        self.core.soft_update(&online.core, tau);
+    }
+}
+
+/// Proxy Q for continuous actions: concat(obs, action) -> hidden (ReLU) -> 1.
+#[derive(Clone)]
+pub struct QMlp {
+    cfg: MlpConfig,
+    core: MlpCore,
+}
+
+impl QMlp {
+    /// A network initialised from `seed`; its input is `obs_dim + act_dim`.
+    pub fn new(cfg: &MlpConfig, seed: u64) -> Self {
+        let mut dims = vec![cfg.obs_dim + cfg.act_dim];
+        dims.extend(&cfg.hidden);
+        dims.push(1);
+        Self { cfg: cfg.clone(), core: MlpCore::new(&dims, OutAct::Identity, cfg, seed) }
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &MlpConfig {
+        &self.cfg
+    }
+
+    fn concat(&self, obs: &[f32], actions: &[f32]) -> (Vec<f32>, usize) {
+        let (od, ad) = (self.cfg.obs_dim, self.cfg.act_dim);
+        let b = batch_of(obs.len(), od, "observations");
+        assert_eq!(actions.len(), b * ad, "actions: need batch {b} x {ad} values");
+        let mut x = Vec::with_capacity(b * (od + ad));
+        for i in 0..b {
+            x.extend_from_slice(&obs[i * od..(i + 1) * od]);
+            x.extend_from_slice(&actions[i * ad..(i + 1) * ad]);
+        }
+        (x, b)
+    }
+
+    /// `Q(s_i, a_i)` for a batch (`obs` `[batch, obs_dim]`, `actions` `[batch, act_dim]`).
+    pub fn forward(&self, obs: &[f32], actions: &[f32]) -> Vec<f32> {
+        let (x, b) = self.concat(obs, actions);
+        self.core.forward(&x, b)
+    }
+
+    /// One Adam step on `sum_i weights[i] * (Q(s_i, a_i) - targets[i])^2`.
+    ///
+    /// The sum is not divided by the batch: pass `1/n` weights for a mean, 0 to mask a sample.
+    /// Returns the loss before the step.
+    pub fn q_regression_step(&mut self, obs: &[f32], actions: &[f32], targets: &[f32], weights: &[f32]) -> f32 {
+        let (x, b) = self.concat(obs, actions);
+        self.core.step(&x, b, &Loss::WeightedSq { index: None, targets, weights })
+    }
+
+    /// Copy of the weights.
+    pub fn params(&self) -> ParamSet {
+        self.core.params()
+    }
+
+    /// Changes the learning rate.
+    pub fn set_lr(&mut self, lr: f32) {
+        self.core.set_lr(lr);
+    }
+
+    /// Saves the weights (safetensors).
+    pub fn save(&self, path: impl AsRef<Path>) -> Result<(), NetError> {
+        self.params().save(path.as_ref())
+    }
+
+    /// Loads weights saved by a network of the same configuration; resets the optimizer.
+    pub fn load(&mut self, path: impl AsRef<Path>) -> Result<(), NetError> {
+        self.core.load(path.as_ref())
+    }
+
+    /// Polyak update of a target copy: `self = tau * online + (1 - tau) * self` on the weights.
+    pub fn soft_update(&mut self, online: &QMlp, tau: f32) {
+        self.core.soft_update(&online.core, tau);
+    }
+}
+
+/// Converts MiniGrid images (u8, each laid out `[x][y][channel]`, index `(x*7 + y)*channels + c`)
+/// to the network's f32 layout `[batch, channels, 7 (x), 7 (y)]`, values unchanged.
+///
+/// The batch comes from the length. Stacked frames are extra channels (`channels = 3 * frames`).
+pub fn images_to_input(images: &[u8], channels: usize) -> Vec<f32> {
+    let per = GRID * GRID * channels;
+    let b = batch_of(images.len(), per, "images");
+    let mut out = vec![0.0f32; b * per];
+    for (img, o) in images.chunks_exact(per).zip(out.chunks_exact_mut(per)) {
+        image_to_input_into(img, channels, o);
+    }
+    out
+}
+
+/// One image of [`images_to_input`], written into `out` (`channels * 49` values).
+pub fn image_to_input_into(image: &[u8], channels: usize, out: &mut [f32]) {
+    let per = GRID * GRID * channels;
+    assert_eq!(image.len(), per, "image: need 7 x 7 x {channels} bytes");
+    assert_eq!(out.len(), per, "output: need {channels} x 7 x 7 values");
+    for x in 0..GRID {
+        for y in 0..GRID {
+            for c in 0..channels {
+                out[(c * GRID + x) * GRID + y] = image[(x * GRID + y) * channels + c] as f32;
+            }
+        }
+    }
+}
+
+#[derive(Clone)]
+enum CnnCore {
+    Native(Box<NativeCnn>),
+    Burn(Box<BurnCnn>, ParamSet),
+}
+
+/// The paper's MiniGrid CNN: input `[batch, channels, 7, 7]` (see [`images_to_input`]); conv 2x2
+/// 16, ReLU, max-pool 2x2, conv 2x2 16, ReLU, conv 2x2 32, ReLU, linear 32 -> n_outputs.
+///
+/// As a policy the outputs are logits ([`GridCnn::bc_step`] is cross-entropy); as a discrete
+/// proxy Q there is one output per action ([`GridCnn::q_regression_step`]).
+#[derive(Clone)]
+pub struct GridCnn {
+    cfg: CnnConfig,
+    core: CnnCore,
+}
+
+impl GridCnn {
+    /// A network initialised from `seed` (PyTorch-like init; same seed, same weights, either engine).
+    pub fn new(cfg: &CnnConfig, seed: u64) -> Self {
+        assert!(cfg.channels > 0 && cfg.n_outputs > 0, "channels and outputs must be positive");
+        let p = cnn::cnn_init(cfg.channels, cfg.n_outputs, seed);
+        let core = match cfg.engine {
+            Engine::Native => {
+                CnnCore::Native(Box::new(NativeCnn::new(cfg.channels, cfg.n_outputs, p, cfg.adam)))
+            }
+            Engine::Burn => CnnCore::Burn(
+                Box::new(BurnCnn::new(cfg.channels, cfg.n_outputs, &p, cfg.adam)),
+                p,
+            ),
+        };
+        Self { cfg: cfg.clone(), core }
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &CnnConfig {
+        &self.cfg
+    }
+
+    fn batch(&self, images: &[f32]) -> usize {
+        batch_of(images.len(), self.cfg.channels * GRID * GRID, "images")
+    }
+
+    /// Outputs `[batch, n_outputs]` for images `[batch, channels, 7, 7]`.
+    pub fn forward(&self, images: &[f32]) -> Vec<f32> {
+        let b = self.batch(images);
+        match &self.core {
+            CnnCore::Native(m) => m.forward(images, b),
+            CnnCore::Burn(m, _) => m.forward(images, b),
+        }
+    }
+
+    /// Outputs for one image `[channels, 7, 7]`.
+    pub fn logits(&self, image: &[f32]) -> Vec<f32> {
+        assert_eq!(image.len(), self.cfg.channels * GRID * GRID, "image size");
+        self.forward(image)
+    }
+
+    /// Greedy action (argmax of the outputs) for one image.
+    pub fn act(&self, image: &[f32]) -> usize {
+        Categorical::new(&self.logits(image)).argmax()
+    }
+
+    /// Action sampled from softmax(logits) for one image.
+    pub fn act_sample(&self, image: &[f32], rng: &mut impl UniformRng) -> usize {
+        Categorical::new(&self.logits(image)).sample(rng)
+    }
+
+    fn step(&mut self, images: &[f32], loss: &Loss) -> f32 {
+        let b = self.batch(images);
+        match &mut self.core {
+            CnnCore::Native(m) => m.step(images, b, loss),
+            CnnCore::Burn(m, _) => m.step(images, b, loss),
+        }
+    }
+
+    /// One Adam step on the cross-entropy `mean_i -log softmax(f(s_i))[labels[i]]`.
+    /// Returns the loss before the step.
+    pub fn bc_step(&mut self, images: &[f32], labels: &[usize]) -> f32 {
+        self.step(images, &Loss::CrossEntropy { labels })
+    }
+
+    /// One Adam step on `sum_i weights[i] * (Q(s_i)[actions[i]] - targets[i])^2`.
+    ///
+    /// The sum is not divided by the batch: pass `1/n` weights for a mean, 0 to mask a sample.
+    /// Returns the loss before the step.
+    pub fn q_regression_step(&mut self, images: &[f32], actions: &[usize], targets: &[f32], weights: &[f32]) -> f32 {
+        self.step(images, &Loss::WeightedSq { index: Some(actions), targets, weights })
+    }
+
+    /// Copy of the weights.
+    pub fn params(&self) -> ParamSet {
+        match &self.core {
+            CnnCore::Native(m) => m.params.clone(),
+            CnnCore::Burn(m, p) => {
+                let mut p = p.clone();
+                m.export(&mut p);
+                p
+            }
+        }
+    }
+
+    fn set_params(&mut self, p: ParamSet) {
+        match &mut self.core {
+            CnnCore::Native(m) => {
+                assert_eq!(m.params.specs, p.specs);
+                m.params = p;
+                m.repack();
+                m.adam.reset();
+            }
+            CnnCore::Burn(m, template) => {
+                assert_eq!(template.specs, p.specs);
+                **m = BurnCnn::new(self.cfg.channels, self.cfg.n_outputs, &p, self.cfg.adam);
+            }
+        }
+    }
+
+    /// Changes the learning rate.
+    pub fn set_lr(&mut self, lr: f32) {
+        self.cfg.adam.lr = lr;
+        match &mut self.core {
+            CnnCore::Native(m) => m.adam.cfg.lr = lr,
+            CnnCore::Burn(m, _) => m.set_lr(lr),
+        }
+    }
+
+    /// Saves the weights (safetensors).
+    pub fn save(&self, path: impl AsRef<Path>) -> Result<(), NetError> {
+        self.params().save(path.as_ref())
+    }
+
+    /// Loads weights saved by a network of the same configuration; resets the optimizer.
+    pub fn load(&mut self, path: impl AsRef<Path>) -> Result<(), NetError> {
+        let mut p = self.params();
+        p.load(path.as_ref())?;
+        self.set_params(p);
+        Ok(())
+    }
+
+    /// Polyak update of a target copy: `self = tau * online + (1 - tau) * self` on the weights.
+    pub fn soft_update(&mut self, online: &GridCnn, tau: f32) {
+        match (&mut self.core, &online.core) {
+            (CnnCore::Native(t), CnnCore::Native(o)) => {
+                t.params.soft_update_from(&o.params, tau);
+                t.repack();
+            }
+            _ => {
+                let mut p = self.params();
+                p.soft_update_from(&online.params(), tau);
+                self.set_params(p);
+            }
+        }
+    }
+}

@@ -1,0 +1,498 @@
+//! Tests of the networks: shapes, hand-written against burn, finite differences, learning,
+//! safetensors, determinism.
+
+use super::burn_ref::{BurnCnn, BurnMlp};
+use super::cnn::{cnn_init, NativeCnn};
+use super::dense::{mlp_init, NativeMlp};
+use super::loss::{Loss, OutAct};
+use super::*;
+
+fn uniform(seed: u64, n: usize, lo: f32, hi: f32) -> Vec<f32> {
+    let mut r = SplitMix64::new(seed);
+    (0..n).map(|_| lo + (hi - lo) * r.next_f64() as f32).collect()
+}
+
+fn images(seed: u64, batch: usize, c: usize) -> Vec<f32> {
+    let mut r = SplitMix64::new(seed);
+    (0..batch * c * 49).map(|_| (r.next_u64() % 11) as f32).collect()
+}
+
+fn indices(seed: u64, batch: usize, n: usize) -> Vec<usize> {
+    let mut r = SplitMix64::new(seed);
+    (0..batch).map(|_| (r.next_u64() % n as u64) as usize).collect()
+}
+
+/// max |a - b| / (max |b| + floor): agreement relative to the scale of the reference.
+fn rel_err(a: &[f32], b: &[f32], floor: f32) -> f32 {
+    assert_eq!(a.len(), b.len());
+    let scale = b.iter().fold(0.0f32, |m, v| m.max(v.abs())) + floor;
+    a.iter().zip(b).fold(0.0f32, |m, (x, y)| m.max((x - y).abs())) / scale
+}
+
+// ---------------------------------------------------------------- shapes
+
+#[test]
+fn output_shapes() {
+    let p = PolicyMlp::new(&MlpConfig::new(7, 3), 0);
+    assert_eq!(p.act(&[0.1; 7]).len(), 3);
+    assert_eq!(p.forward(&[0.1; 7 * 5]).len(), 15);
+    assert!(p.forward(&[5.0; 7 * 5]).iter().all(|v| v.abs() <= 1.0), "tanh output");
+    let q = QMlp::new(&MlpConfig::new(7, 3), 0);
+    assert_eq!(q.forward(&[0.1; 7 * 5], &[0.0; 3 * 5]).len(), 5);
+    let c = GridCnn::new(&CnnConfig::new(12, 7), 0);
+    assert_eq!(c.forward(&images(1, 4, 12)).len(), 28);
+    assert!(c.act(&images(2, 1, 12)) < 7);
+    let shapes: Vec<Vec<usize>> = c.params().specs.iter().map(|s| s.shape.clone()).collect();
+    assert_eq!(
+        shapes,
+        vec![
+            vec![16, 12, 2, 2],
+            vec![16],
+            vec![16, 16, 2, 2],
+            vec![16],
+            vec![32, 16, 2, 2],
+            vec![32],
+            vec![7, 32],
+            vec![7]
+        ]
+    );
+    let names: Vec<String> = p.params().specs.iter().map(|s| s.name.clone()).collect();
+    assert_eq!(names, ["l0.weight", "l0.bias", "l1.weight", "l1.bias", "l2.weight", "l2.bias"]);
+    assert_eq!(p.params().specs[0].shape, vec![256, 7]);
+}
+
+#[test]
+fn image_layout_is_channel_x_y() {
+    // image[x][y][c] -> input[c][x][y]
+    let mut img = vec![0u8; 7 * 7 * 6];
+    let (x, y, c) = (2, 5, 4);
+    img[(x * 7 + y) * 6 + c] = 9;
+    let inp = images_to_input(&img, 6);
+    assert_eq!(inp.len(), 6 * 49);
+    assert_eq!(inp[(c * 7 + x) * 7 + y], 9.0);
+    assert_eq!(inp.iter().filter(|&&v| v != 0.0).count(), 1);
+    let two = images_to_input(&[img.clone(), img].concat(), 6);
+    assert_eq!(two.len(), 2 * 6 * 49);
+}
+
+#[test]
+fn init_is_pytorch_like_and_seeded() {
+    let a = PolicyMlp::new(&MlpConfig::new(259, 2), 5).params();
+    let b = PolicyMlp::new(&MlpConfig::new(259, 2), 5).params();
+    let c = PolicyMlp::new(&MlpConfig::new(259, 2), 6).params();
+    assert_eq!(a, b);
+    assert_ne!(a.data, c.data);
+    let bound = 1.0 / (259f32).sqrt();
+    let w0 = a.get(0);
+    assert!(w0.iter().all(|v| v.abs() <= bound));
+    assert!(w0.iter().any(|v| v.abs() > 0.9 * bound));
+    // Same seed, same weights on both engines.
+    let burn = PolicyMlp::new(&MlpConfig::new(259, 2).with_engine(Engine::Burn), 5).params();
+    assert_eq!(a, burn);
+    let cn = GridCnn::new(&CnnConfig::new(3, 4), 8).params();
+    let cb = GridCnn::new(&CnnConfig::new(3, 4).with_engine(Engine::Burn), 8).params();
+    assert_eq!(cn, cb);
+}
+
+// ---------------------------------------------------------------- native against burn
+
+/// Tolerance of native-vs-burn agreement, relative to the largest reference magnitude.
+/// Both compute in f32 with different summation orders; measured differences are ~1e-6.
+const AGREE: f32 = 1e-4;
+
+fn check_mlp_against_burn(dims: &[usize], act: OutAct, batch: usize, loss: Loss, x: &[f32]) {
+    let p = mlp_init(dims, 11);
+    let adam = AdamConfig { lr: 1e-3, ..AdamConfig::default() };
+    let mut n = NativeMlp::new(dims, act, p.clone(), adam);
+    let mut b = BurnMlp::new(dims, act, &p, adam);
+    let yn = n.forward(x, batch);
+    let yb = b.forward(x, batch);
+    let e = rel_err(&yn, &yb, 1e-3);
+    eprintln!("forward rel err {e:e}");
+    assert!(e < AGREE, "forward differs by {e}");
+    let ln = n.loss_and_grad(x, batch, &loss) as f32;
+    let (lb, gb) = b.loss_and_grad(x, batch, &loss, &p);
+    assert!((ln - lb).abs() <= AGREE * lb.abs().max(1e-3), "loss {ln} vs {lb}");
+    for s in &p.specs {
+        let r = s.offset..s.offset + s.len();
+        let e = rel_err(&n.grad()[r.clone()], &gb[r], 1e-6);
+        eprintln!("grad {} rel err {e:e}", s.name);
+        assert!(e < AGREE, "gradient of {} differs by {e}", s.name);
+    }
+    // Three Adam steps: same weights after.
+    for _ in 0..3 {
+        let a = n.step(x, batch, &loss);
+        let c = b.step(x, batch, &loss);
+        assert!((a - c).abs() <= AGREE * c.abs().max(1e-3), "step loss {a} vs {c}");
+    }
+    let mut pb = p.clone();
+    b.export(&mut pb);
+    let e = rel_err(&n.params.data, &pb.data, 0.0);
+    eprintln!("weights after 3 steps rel err {e:e}");
+    assert!(e < AGREE, "weights after 3 Adam steps differ by {e}");
+}
+
+#[test]
+fn mlp_matches_burn_mse_tanh() {
+    let dims = [259, 256, 256, 2];
+    let batch = 64;
+    let x = uniform(1, batch * 259, -1.0, 1.0);
+    let t = uniform(2, batch * 2, -1.0, 1.0);
+    check_mlp_against_burn(&dims, OutAct::Tanh, batch, Loss::Mse { target: &t }, &x);
+}
+
+#[test]
+fn qmlp_matches_burn_weighted() {
+    let dims = [261, 256, 256, 1];
+    let batch = 64;
+    let x = uniform(3, batch * 261, -1.0, 1.0);
+    let t = uniform(4, batch, -1.0, 1.0);
+    let mut w = uniform(5, batch, 0.0, 2.0 / batch as f32);
+    w[3] = 0.0; // masked sample
+    let loss = Loss::WeightedSq { index: None, targets: &t, weights: &w };
+    check_mlp_against_burn(&dims, OutAct::Identity, batch, loss, &x);
+}
+
+fn check_cnn_against_burn(c: usize, n: usize, batch: usize, loss: Loss, x: &[f32]) {
+    let p = cnn_init(c, n, 13);
+    let adam = AdamConfig { lr: 1e-3, ..AdamConfig::default() };
+    let mut nat = NativeCnn::new(c, n, p.clone(), adam);
+    let mut b = BurnCnn::new(c, n, &p, adam);
+    let yn = nat.forward(x, batch);
+    let yb = b.forward(x, batch);
+    let e = rel_err(&yn, &yb, 1e-3);
+    eprintln!("forward rel err {e:e}");
+    assert!(e < AGREE, "forward differs by {e}");
+    let ln = nat.loss_and_grad(x, batch, &loss) as f32;
+    let (lb, gb) = b.loss_and_grad(x, batch, &loss, &p);
+    assert!((ln - lb).abs() <= AGREE * lb.abs().max(1e-3), "loss {ln} vs {lb}");
+    for s in &p.specs {
+        let r = s.offset..s.offset + s.len();
+        let e = rel_err(&nat.grad()[r.clone()], &gb[r], 1e-6);
+        eprintln!("grad {} rel err {e:e}", s.name);
+        assert!(e < AGREE, "gradient of {} differs by {e}", s.name);
+    }
+    for _ in 0..3 {
+        let a = nat.step(x, batch, &loss);
+        let d = b.step(x, batch, &loss);
+        assert!((a - d).abs() <= AGREE * d.abs().max(1e-3), "step loss {a} vs {d}");
+    }
+    let mut pb = p.clone();
+    b.export(&mut pb);
+    let e = rel_err(&nat.params.data, &pb.data, 0.0);
+    eprintln!("weights after 3 steps rel err {e:e}");
+    assert!(e < AGREE, "weights after 3 Adam steps differ by {e}");
+}
+
+#[test]
+fn cnn_matches_burn_cross_entropy() {
+    let (c, n, batch) = (3, 4, 200);
+    let x = images(6, batch, c);
+    let labels = indices(7, batch, n);
+    check_cnn_against_burn(c, n, batch, Loss::CrossEntropy { labels: &labels }, &x);
+}
+
+#[test]
+fn cnn_matches_burn_q_regression_stacked_frames() {
+    let (c, n, batch) = (12, 7, 37);
+    let x = images(8, batch, c);
+    let idx = indices(9, batch, n);
+    let t = uniform(10, batch, -1.0, 1.0);
+    let mut w = vec![1.0 / batch as f32; batch];
+    w[0] = 0.0;
+    let loss = Loss::WeightedSq { index: Some(&idx), targets: &t, weights: &w };
+    check_cnn_against_burn(c, n, batch, loss, &x);
+}
+
+// ---------------------------------------------------------------- finite differences
+
+/// Central differences of the loss in f64-accumulated f32 arithmetic, step `h`, on a sample of
+/// parameters; passes when |fd - g| <= 1e-3 + 3e-2 |g| for at least 95% of the sampled entries
+/// (a ReLU or max-pool kink inside [-h, h] spoils an occasional entry).
+fn fd_check(
+    n_params: usize,
+    grad: &[f32],
+    mut loss_at: impl FnMut(usize, f32) -> f64,
+    h: f32,
+    what: &str,
+) {
+    let stride = (n_params / 150).max(1);
+    let (mut ok, mut total) = (0, 0);
+    let mut worst = (0usize, 0.0f64, 0.0f64);
+    for i in (0..n_params).step_by(stride) {
+        let fd = (loss_at(i, h) - loss_at(i, -h)) / (2.0 * h as f64);
+        let g = grad[i] as f64;
+        let err = (fd - g).abs();
+        total += 1;
+        if err <= 1e-3 + 3e-2 * g.abs() {
+            ok += 1;
+        } else if err > (worst.1 - worst.2).abs() {
+            worst = (i, fd, g);
+        }
+    }
+    assert!(
+        ok as f64 >= 0.95 * total as f64,
+        "{what}: {ok}/{total} entries agree with finite differences; worst param {} fd {} grad {}",
+        worst.0,
+        worst.1,
+        worst.2
+    );
+}
+
+#[test]
+fn mlp_gradient_matches_finite_differences() {
+    let dims = [6, 16, 16, 3];
+    let batch = 5;
+    let x = uniform(20, batch * 6, -1.0, 1.0);
+    let t = uniform(21, batch * 3, -0.9, 0.9);
+    let p = mlp_init(&dims, 3);
+    let loss = Loss::Mse { target: &t };
+    let mut m = NativeMlp::new(&dims, OutAct::Tanh, p.clone(), AdamConfig::default());
+    m.loss_and_grad(&x, batch, &loss);
+    let g = m.grad().to_vec();
+    let mut probe = m.clone();
+    fd_check(p.len(), &g, |i, d| {
+        probe.params.data[i] = p.data[i] + d;
+        let l = probe.loss_and_grad(&x, batch, &loss);
+        probe.params.data[i] = p.data[i];
+        l
+    }, 1e-2, "policy MLP");
+    // The weighted regression loss of the Q-MLP.
+    let tq = uniform(22, batch, -1.0, 1.0);
+    let w = [0.3, 0.0, 0.2, 0.4, 0.1];
+    let dims = [6, 16, 16, 1];
+    let p = mlp_init(&dims, 4);
+    let loss = Loss::WeightedSq { index: None, targets: &tq, weights: &w };
+    let mut m = NativeMlp::new(&dims, OutAct::Identity, p.clone(), AdamConfig::default());
+    m.loss_and_grad(&x, batch, &loss);
+    let g = m.grad().to_vec();
+    let mut probe = m.clone();
+    fd_check(p.len(), &g, |i, d| {
+        probe.params.data[i] = p.data[i] + d;
+        let l = probe.loss_and_grad(&x, batch, &loss);
+        probe.params.data[i] = p.data[i];
+        l
+    }, 1e-2, "Q-MLP");
+}
+
+#[test]
+fn cnn_gradient_matches_finite_differences() {
+    let (c, n, batch) = (3, 4, 6);
+    // Small continuous inputs keep max-pool ties and ReLU kinks rare.
+    let x = uniform(30, batch * c * 49, 0.0, 1.0);
+    let p = cnn_init(c, n, 5);
+    let labels = indices(31, batch, n);
+    let idx = indices(32, batch, n);
+    let t = uniform(33, batch, -1.0, 1.0);
+    let w = vec![1.0 / batch as f32; batch];
+    let losses = [
+        Loss::CrossEntropy { labels: &labels },
+        Loss::WeightedSq { index: Some(&idx), targets: &t, weights: &w },
+    ];
+    for loss in losses {
+        let mut m = NativeCnn::new(c, n, p.clone(), AdamConfig::default());
+        m.loss_and_grad(&x, batch, &loss);
+        let g = m.grad().to_vec();
+        let mut probe = m.clone();
+        fd_check(p.len(), &g, |i, d| {
+            probe.params.data[i] = p.data[i] + d;
+            probe.repack();
+            let l = probe.loss_and_grad(&x, batch, &loss);
+            probe.params.data[i] = p.data[i];
+            probe.repack();
+            l
+        }, 1e-2, "CNN");
+    }
+}
+
+// ---------------------------------------------------------------- learning
+
+#[test]
+fn policy_mlp_fits_a_small_function() {
+    for engine in [Engine::Native, Engine::Burn] {
+        let cfg = MlpConfig::new(4, 2).with_hidden(&[32, 32]).with_lr(3e-3).with_engine(engine);
+        let mut p = PolicyMlp::new(&cfg, 1);
+        let x = uniform(40, 64 * 4, -1.0, 1.0);
+        let t: Vec<f32> = x
+            .chunks(4)
+            .flat_map(|s| [0.8 * (s[0] * s[1]).tanh(), 0.5 * s[2] - 0.3 * s[3]])
+            .collect();
+        let first = p.bc_step(&x, &t);
+        let mut last = first;
+        for _ in 0..300 {
+            last = p.bc_step(&x, &t);
+        }
+        assert!(last < 0.1 * first, "{engine:?}: loss {first} -> {last}");
+    }
+}
+
+#[test]
+fn grid_cnn_learns_to_classify_and_regress() {
+    for engine in [Engine::Native, Engine::Burn] {
+        let mut cnn = GridCnn::new(&CnnConfig::new(3, 4).with_lr(3e-3).with_engine(engine), 2);
+        let batch = 32;
+        let x = images(50, batch, 3);
+        // Label = a function of two pixels.
+        let labels: Vec<usize> =
+            (0..batch).map(|i| ((x[i * 147 + 10] + x[i * 147 + 80]) as usize) % 4).collect();
+        let first = cnn.bc_step(&x, &labels);
+        let mut last = first;
+        for _ in 0..300 {
+            last = cnn.bc_step(&x, &labels);
+        }
+        assert!(last < 0.3 * first, "{engine:?}: cross-entropy {first} -> {last}");
+        let acc = (0..batch)
+            .filter(|&i| cnn.act(&x[i * 147..(i + 1) * 147]) == labels[i])
+            .count();
+        assert!(acc >= batch * 3 / 4, "{engine:?}: {acc}/{batch} right after fitting");
+
+        // As a proxy Q: the AIM labels, -1 at the expert's action, +1 at the agent's (masked).
+        let mut q = GridCnn::new(&CnnConfig::new(3, 4).with_lr(3e-3).with_engine(engine), 3);
+        let ah = indices(51, batch, 4);
+        let ar: Vec<usize> = ah.iter().map(|a| (a + 1) % 4).collect();
+        let x2 = [x.clone(), x.clone()].concat();
+        let acts = [ah.clone(), ar].concat();
+        let targets = [vec![-1.0; batch], vec![1.0; batch]].concat();
+        let mut w = vec![1.0 / batch as f32; 2 * batch];
+        w[batch] = 0.0; // mask: agent agreed with the expert there
+        let first = q.q_regression_step(&x2, &acts, &targets, &w);
+        let mut last = first;
+        for _ in 0..300 {
+            last = q.q_regression_step(&x2, &acts, &targets, &w);
+        }
+        assert!(last < 0.2 * first, "{engine:?}: Q loss {first} -> {last}");
+    }
+}
+
+#[test]
+fn qmlp_regresses_and_soft_updates() {
+    let cfg = MlpConfig::new(5, 2).with_hidden(&[32, 32]).with_lr(3e-3);
+    let mut q = QMlp::new(&cfg, 4);
+    let mut target = q.clone();
+    let obs = uniform(60, 32 * 5, -1.0, 1.0);
+    let acts = uniform(61, 32 * 2, -1.0, 1.0);
+    let y: Vec<f32> = acts.chunks(2).map(|a| a[0] - a[1]).collect();
+    let w = vec![1.0 / 32.0; 32];
+    let first = q.q_regression_step(&obs, &acts, &y, &w);
+    let mut last = first;
+    for _ in 0..300 {
+        last = q.q_regression_step(&obs, &acts, &y, &w);
+    }
+    assert!(last < 0.1 * first, "Q loss {first} -> {last}");
+    // Polyak: target = tau * online + (1 - tau) * target.
+    let before = target.params();
+    target.soft_update(&q, 0.25);
+    let (o, t) = (q.params(), target.params());
+    for i in (0..o.len()).step_by(97) {
+        let want = 0.25 * o.data[i] + 0.75 * before.data[i];
+        assert!((t.data[i] - want).abs() <= 1e-6, "soft update at {i}");
+    }
+    // The target's forward is its own.
+    assert_ne!(target.forward(&obs, &acts), q.forward(&obs, &acts));
+    target.soft_update(&q, 1.0);
+    assert_eq!(target.forward(&obs, &acts), q.forward(&obs, &acts));
+}
+
+// ---------------------------------------------------------------- safetensors
+
+fn tmp(name: &str) -> std::path::PathBuf {
+    let d = std::env::temp_dir().join(format!("aim-learn-test-{}", std::process::id()));
+    std::fs::create_dir_all(&d).unwrap();
+    d.join(name)
+}
+
+#[test]
+fn safetensors_round_trip() {
+    let path = tmp("cnn.safetensors");
+    let mut a = GridCnn::new(&CnnConfig::new(3, 4), 1);
+    let x = images(70, 8, 3);
+    a.bc_step(&x, &indices(71, 8, 4));
+    a.save(&path).unwrap();
+    let mut b = GridCnn::new(&CnnConfig::new(3, 4), 99);
+    assert_ne!(a.forward(&x), b.forward(&x));
+    b.load(&path).unwrap();
+    assert_eq!(a.params(), b.params());
+    assert_eq!(a.forward(&x), b.forward(&x));
+    // Across engines too.
+    let mut c = GridCnn::new(&CnnConfig::new(3, 4).with_engine(Engine::Burn), 5);
+    c.load(&path).unwrap();
+    assert_eq!(a.params(), c.params());
+
+    let path = tmp("mlp.safetensors");
+    let p = PolicyMlp::new(&MlpConfig::new(9, 2), 1);
+    p.save(&path).unwrap();
+    let mut p2 = PolicyMlp::new(&MlpConfig::new(9, 2), 2);
+    p2.load(&path).unwrap();
+    assert_eq!(p.params(), p2.params());
+    // The file is plain safetensors with PyTorch names and shapes.
+    let bytes = std::fs::read(&path).unwrap();
+    let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+    assert_eq!(st.tensor("l0.weight").unwrap().shape(), &[256, 9]);
+}
+
+#[test]
+fn loading_reports_typed_errors() {
+    let path = tmp("q.safetensors");
+    QMlp::new(&MlpConfig::new(9, 2), 1).save(&path).unwrap();
+    // Wrong shapes: the file's first layer takes 11 inputs, this one 12.
+    let mut other = QMlp::new(&MlpConfig::new(10, 2), 1);
+    let before = other.params();
+    match other.load(&path) {
+        Err(NetError::ShapeMismatch { name, expected, found, .. }) => {
+            assert_eq!(name, "l0.weight");
+            assert_eq!(expected, vec![256, 12]);
+            assert_eq!(found, vec![256, 11]);
+        }
+        r => panic!("expected ShapeMismatch, got {r:?}"),
+    }
+    assert_eq!(other.params(), before, "failed load leaves the network unchanged");
+    let msg = other.load(&path).unwrap_err().to_string();
+    assert!(msg.contains("l0.weight") && msg.contains("[256, 11]"), "{msg}");
+
+    // Missing file.
+    let missing = tmp("does-not-exist.safetensors");
+    assert!(matches!(other.load(&missing), Err(NetError::Io { .. })));
+    // Malformed file.
+    let bad = tmp("bad.safetensors");
+    std::fs::write(&bad, b"not a safetensors file").unwrap();
+    assert!(matches!(other.load(&bad), Err(NetError::Malformed { .. })));
+    // Another network's file: a missing tensor, or an extra one.
+    let deeper = tmp("deeper.safetensors");
+    QMlp::new(&MlpConfig::new(9, 2).with_hidden(&[256, 256, 256]), 1).save(&deeper).unwrap();
+    let mut q = QMlp::new(&MlpConfig::new(9, 2), 1);
+    assert!(matches!(q.load(&deeper), Err(NetError::UnexpectedTensor { .. })));
+    // A file without the last bias.
+    let short = tmp("short.safetensors");
+    let mut ps = q.params();
+    let last = ps.specs.pop().unwrap();
+    ps.data.truncate(last.offset);
+    ps.save(&short).unwrap();
+    assert!(matches!(q.load(&short), Err(NetError::MissingTensor { name, .. }) if name == "l2.bias"));
+}
+
+// ---------------------------------------------------------------- determinism
+
+#[test]
+fn training_is_deterministic_and_independent_of_thread_count() {
+    let run = |threads: usize| {
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+        pool.install(|| {
+            let mut cnn = GridCnn::new(&CnnConfig::new(3, 4), 7);
+            let mut mlp = PolicyMlp::new(&MlpConfig::new(259, 2), 7);
+            let x = images(80, 200, 3);
+            let l = indices(81, 200, 4);
+            let o = uniform(82, 1024 * 259, -1.0, 1.0);
+            let t = uniform(83, 1024 * 2, -1.0, 1.0);
+            for _ in 0..3 {
+                cnn.bc_step(&x, &l);
+                mlp.bc_step(&o, &t);
+            }
+            (cnn.params(), mlp.params())
+        })
+    };
+    let a = run(2);
+    let b = run(2);
+    assert_eq!(a, b, "same seed and threads, same result");
+    let c = run(1);
+    assert_eq!(a, c, "native results do not depend on the thread count");
+}
