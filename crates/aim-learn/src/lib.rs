@@ -4,8 +4,16 @@
 //! burn 0.22 flex as the reference engine). [`bench`]: the network speed benchmark behind
 //! `aim bench nn`.
 
+pub mod agent;
+pub mod algo;
 pub mod bench;
+pub mod buffer;
+pub mod eval;
+pub mod expert;
+pub mod gate;
 pub mod nets;
+pub mod state;
+pub mod train;
 
 pub use nets::{
     images_to_input, init_threads, AdamConfig, Categorical, CnnConfig, Engine, GridCnn, MlpConfig,

@@ -12,7 +12,7 @@
 use super::loss::Loss;
 use super::params::{torch_bound, Adam, AdamConfig, ParamSet};
 use super::rng::SplitMix64;
-use super::simd::multiversion;
+use super::simd::{dispatch_v16, V16};
 use rayon::prelude::*;
 
 /// Side of the observation image.
@@ -203,247 +203,325 @@ impl PackedGrad {
 }
 
 /// Activations of one sample kept for its backward pass.
+#[derive(Clone, Copy)]
 struct Acts {
     /// Post-ReLU conv1 output, `[36][16]` (row = y*6 + x).
     h1: [[f32; C1]; 36],
-    /// Which of the 4 window cells won the max, per pooled cell and channel.
-    arg: [[u8; C1]; 9],
+    /// 1 where the pooled gradient flows back to this conv1 cell (argmax and ReLU), else 0.
+    m1: [[f32; C1]; 36],
     /// Pooled, `[9][16]`.
     p: [[f32; C1]; 9],
-    /// Post-ReLU conv2 output flattened as (y*2 + x)*16 + c.
-    h2: [f32; 64],
+    /// Post-ReLU conv2 output, `[4 positions][16]` (flattened k = pos*16 + c).
+    h2: [[f32; C2]; 4],
     /// Post-ReLU conv3 output.
     h3: [f32; C3],
 }
 
+const ZERO_ACTS: Acts = Acts {
+    h1: [[0.0; C1]; 36],
+    m1: [[0.0; C1]; 36],
+    p: [[0.0; C1]; 9],
+    h2: [[0.0; C2]; 4],
+    h3: [0.0; C3],
+};
+
+/// Samples per block of the backward pass: their deltas are kept, then each weight gradient is
+/// accumulated over the block in registers.
+const BLOCK: usize = 8;
+
+/// Deltas of one block of samples.
+struct Deltas {
+    /// Pre-activation gradient of conv1, `[36][16]` per sample.
+    dz1: [[[f32; C1]; 36]; BLOCK],
+    /// Pre-activation gradient of conv2, `[4][16]` per sample.
+    dz2: [[[f32; C2]; 4]; BLOCK],
+    /// Pre-activation gradient of conv3.
+    dz3: [[f32; C3]; BLOCK],
+}
+
+const ZERO_DELTAS: Deltas =
+    Deltas { dz1: [[[0.0; C1]; 36]; BLOCK], dz2: [[[0.0; C2]; 4]; BLOCK], dz3: [[0.0; C3]; BLOCK] };
+
+/// Row-major index into the 3x3 pooled map of window cell `t` (t = dy*2 + dx) of conv2
+/// position `pos` (pos = y*2 + x).
 #[inline(always)]
-fn forward_sample(w: &Packed, x: &[f32], a: &mut Acts, logits: &mut [f32]) {
+fn p_cell(pos: usize, t: usize) -> usize {
+    (pos / 2 + t / 2) * 3 + pos % 2 + t % 2
+}
+
+#[inline(always)]
+fn forward_sample<S: V16>(w: &Packed, x: &[f32], a: &mut Acts, logits: &mut [f32], train: bool) {
     let c = w.c;
-    // conv1 + ReLU
+    // conv1 + ReLU, one output row at a time (six independent accumulators).
     for y in 0..6 {
-        for xx in 0..6 {
-            let mut acc = w.b1;
-            for ci in 0..c {
-                let base = ci * 49 + y * GRID + xx;
-                let px = [x[base], x[base + 1], x[base + GRID], x[base + GRID + 1]];
-                for t in 0..4 {
-                    let wr = &w.w1k[ci * 4 + t];
-                    let v = px[t];
-                    for o in 0..C1 {
-                        acc[o] += v * wr[o];
-                    }
+        let b = S::load(&w.b1);
+        let mut acc = [b; 6];
+        for ci in 0..c {
+            for t in 0..4 {
+                let wr = S::load(&w.w1k[ci * 4 + t]);
+                let row = &x[ci * 49 + (y + t / 2) * GRID + t % 2..][..6];
+                for xx in 0..6 {
+                    acc[xx] = S::splat(row[xx]).fma(wr, acc[xx]);
                 }
             }
-            for o in 0..C1 {
-                acc[o] = acc[o].max(0.0);
-            }
-            a.h1[y * 6 + xx] = acc;
+        }
+        for xx in 0..6 {
+            acc[xx].max(S::zero()).store(&mut a.h1[y * 6 + xx]);
         }
     }
-    // 2x2 max-pool, stride 2; ties go to the first cell in (dy, dx) order, as in PyTorch.
+    // 2x2 max-pool, stride 2. For training, m1 marks the cell each gradient flows back to: the
+    // first maximum in (dy, dx) order (PyTorch's choice on ties), and only if it passed the ReLU.
     for py in 0..3 {
         for px in 0..3 {
             let r0 = (2 * py) * 6 + 2 * px;
             let cells = [r0, r0 + 1, r0 + 6, r0 + 7];
-            let mut best = a.h1[cells[0]];
-            let mut arg = [0u8; C1];
-            for (t, &cell) in cells.iter().enumerate().skip(1) {
-                let v = &a.h1[cell];
-                for o in 0..C1 {
-                    if v[o] > best[o] {
-                        best[o] = v[o];
-                        arg[o] = t as u8;
-                    }
+            let v = cells.map(|cl| S::load(&a.h1[cl]));
+            let best = v[0].max(v[1]).max(v[2].max(v[3]));
+            best.store(&mut a.p[py * 3 + px]);
+            if train {
+                let mut free = best.gt0_01();
+                for t in 0..4 {
+                    let hit = v[t].eq01(best).mul(free);
+                    hit.store(&mut a.m1[cells[t]]);
+                    free = free.sub(hit);
                 }
             }
-            a.p[py * 3 + px] = best;
-            a.arg[py * 3 + px] = arg;
         }
     }
-    // conv2 + ReLU
-    for y in 0..2 {
-        for xx in 0..2 {
-            let mut acc = w.b2;
-            for t in 0..4 {
-                let cell = &a.p[(y + t / 2) * 3 + xx + t % 2];
-                for ci in 0..C1 {
-                    let wr = &w.w2k[t * C1 + ci];
-                    let v = cell[ci];
-                    for o in 0..C2 {
-                        acc[o] += v * wr[o];
-                    }
+    // conv2 + ReLU: four positions, input channels split in two halves (eight accumulators).
+    let mut acc = [[S::zero(); 4]; 2];
+    acc[0] = [S::load(&w.b2); 4];
+    for t in 0..4 {
+        for ci in 0..C1 / 2 {
+            for half in 0..2 {
+                let cj = ci + half * (C1 / 2);
+                let wr = S::load(&w.w2k[t * C1 + cj]);
+                for pos in 0..4 {
+                    let v = a.p[p_cell(pos, t)][cj];
+                    acc[half][pos] = S::splat(v).fma(wr, acc[half][pos]);
                 }
             }
-            for o in 0..C2 {
-                a.h2[(y * 2 + xx) * C2 + o] = acc[o].max(0.0);
-            }
         }
     }
-    // conv3 + ReLU
-    let mut acc = w.b3;
-    for k in 0..64 {
-        let v = a.h2[k];
-        let wr = &w.w3k[k];
-        for o in 0..C3 {
-            acc[o] += v * wr[o];
+    for pos in 0..4 {
+        acc[0][pos].add(acc[1][pos]).max(S::zero()).store(&mut a.h2[pos]);
+    }
+    // conv3 + ReLU: four partial sums over the 64 inputs, two halves of the 32 outputs.
+    let mut acc = [[S::zero(); 2]; 4];
+    acc[0] = [S::ld(&w.b3[..16]), S::ld(&w.b3[16..])];
+    for k in 0..16 {
+        for part in 0..4 {
+            let v = S::splat(a.h2[part][k]);
+            let wr = &w.w3k[part * 16 + k];
+            acc[part][0] = v.fma(S::ld(&wr[..16]), acc[part][0]);
+            acc[part][1] = v.fma(S::ld(&wr[16..]), acc[part][1]);
         }
     }
-    for o in 0..C3 {
-        a.h3[o] = acc[o].max(0.0);
+    for h in 0..2 {
+        let z = acc[0][h].add(acc[1][h]).add(acc[2][h].add(acc[3][h]));
+        let dst: &mut [f32; 16] = (&mut a.h3[h * 16..h * 16 + 16]).try_into().unwrap();
+        z.max(S::zero()).store(dst);
     }
     // head
+    let (h3lo, h3hi) = (S::ld(&a.h3[..16]), S::ld(&a.h3[16..]));
     for j in 0..w.n {
         let wr = &w.w4[j];
-        let mut s = [0.0f32; 8];
-        for q in 0..4 {
-            for l in 0..8 {
-                s[l] += wr[q * 8 + l] * a.h3[q * 8 + l];
+        logits[j] = w.b4[j] + S::ld(&wr[..16]).fma(h3lo, S::ld(&wr[16..]).mul(h3hi)).hsum();
+    }
+}
+
+/// Back-propagates one sample's output gradient to the pre-activation deltas of every layer
+/// (slot `s` of `d`), and accumulates the head's gradient.
+#[inline(always)]
+fn backward_deltas<S: V16>(w: &Packed, a: &Acts, dlogits: &[f32], d: &mut Deltas, s: usize, g: &mut PackedGrad) {
+    // head
+    let (h3lo, h3hi) = (S::ld(&a.h3[..16]), S::ld(&a.h3[16..]));
+    let mut dh3 = [S::zero(); 2];
+    for j in 0..w.n {
+        let dj = S::splat(dlogits[j]);
+        g.b4[j] += dlogits[j];
+        dj.mul(h3lo).add_to(&mut g.w4[j][..16]);
+        dj.mul(h3hi).add_to(&mut g.w4[j][16..]);
+        dh3[0] = dj.fma(S::ld(&w.w4[j][..16]), dh3[0]);
+        dh3[1] = dj.fma(S::ld(&w.w4[j][16..]), dh3[1]);
+    }
+    let dz3lo = dh3[0].mul(h3lo.gt0_01());
+    let dz3hi = dh3[1].mul(h3hi.gt0_01());
+    {
+        let dst = &mut d.dz3[s];
+        dz3lo.store((&mut dst[..16]).try_into().unwrap());
+        dz3hi.store((&mut dst[16..]).try_into().unwrap());
+    }
+    let dz3 = d.dz3[s];
+    // conv3 input gradient: dh2 = W3^T dz3 (two partial sums over the outputs).
+    let mut dh2 = [[S::zero(); 4]; 2];
+    for o in 0..C3 / 2 {
+        for half in 0..2 {
+            let oo = o + half * (C3 / 2);
+            let dv = S::splat(dz3[oo]);
+            let wr = &w.w3r[oo];
+            for q in 0..4 {
+                dh2[half][q] = dv.fma(S::ld(&wr[q * 16..]), dh2[half][q]);
             }
         }
-        logits[j] = w.b4[j] + ((s[0] + s[4]) + (s[2] + s[6])) + ((s[1] + s[5]) + (s[3] + s[7]));
     }
+    // conv2: pre-activation delta, then the gradient of its input patches.
+    for pos in 0..4 {
+        let dz = dh2[0][pos].add(dh2[1][pos]).mul(S::load(&a.h2[pos]).gt0_01());
+        dz.store(&mut d.dz2[s][pos]);
+    }
+    let dz2 = d.dz2[s];
+    let mut dpatch = [[S::zero(); 4]; 4];
+    for o in 0..C2 {
+        let wr = &w.w2r[o];
+        let wq: [S; 4] = std::array::from_fn(|q| S::ld(&wr[q * 16..]));
+        for pos in 0..4 {
+            let dv = S::splat(dz2[pos][o]);
+            for q in 0..4 {
+                dpatch[pos][q] = dv.fma(wq[q], dpatch[pos][q]);
+            }
+        }
+    }
+    // Patch row block t of position pos is pooled cell p_cell(pos, t).
+    let mut dp = [S::zero(); 9];
+    for pos in 0..4 {
+        for t in 0..4 {
+            let i = p_cell(pos, t);
+            dp[i] = dp[i].add(dpatch[pos][t]);
+        }
+    }
+    // unpool (through m1, which includes conv1's ReLU)
+    let dz1 = &mut d.dz1[s];
+    for cell in 0..36 {
+        let (y, xx) = (cell / 6, cell % 6);
+        dp[(y / 2) * 3 + xx / 2].mul(S::load(&a.m1[cell])).store(&mut dz1[cell]);
+    }
+}
+
+/// Weight gradients of conv1..conv3 over the first `ns` samples of a block, accumulated in
+/// registers and added to `g`.
+#[inline(always)]
+fn block_weight_grads<S: V16>(w: &Packed, xs: &[&[f32]; BLOCK], acts: &[Acts; BLOCK], d: &Deltas, ns: usize, g: &mut PackedGrad) {
+    // conv1: rows (ci, t) for t = 0..4, two partial sums (even and odd cells).
+    for ci in 0..w.c {
+        let mut acc = [[S::zero(); 4]; 2];
+        for s in 0..ns {
+            let xc = &xs[s][ci * 49..(ci + 1) * 49];
+            for cell in 0..36 {
+                let half = cell % 2;
+                let (y, xx) = (cell / 6, cell % 6);
+                let dz = S::load(&d.dz1[s][cell]);
+                for t in 0..4 {
+                    let v = S::splat(xc[(y + t / 2) * GRID + xx + t % 2]);
+                    acc[half][t] = v.fma(dz, acc[half][t]);
+                }
+            }
+        }
+        for t in 0..4 {
+            acc[0][t].add(acc[1][t]).add_to(&mut g.w1k[ci * 4 + t]);
+        }
+    }
+    let mut bacc = [S::zero(); 2];
+    for s in 0..ns {
+        for cell in 0..36 {
+            bacc[cell % 2] = bacc[cell % 2].add(S::load(&d.dz1[s][cell]));
+        }
+    }
+    bacc[0].add(bacc[1]).add_to(&mut g.b1);
+    // conv2: rows (t, ci) in blocks of 8 input channels.
+    for t in 0..4 {
+        for cb in 0..C1 / 8 {
+            let mut acc = [S::zero(); 8];
+            for s in 0..ns {
+                for pos in 0..4 {
+                    let cell = &acts[s].p[p_cell(pos, t)];
+                    let dz = S::load(&d.dz2[s][pos]);
+                    for r in 0..8 {
+                        acc[r] = S::splat(cell[cb * 8 + r]).fma(dz, acc[r]);
+                    }
+                }
+            }
+            for r in 0..8 {
+                acc[r].add_to(&mut g.w2k[t * C1 + cb * 8 + r]);
+            }
+        }
+    }
+    let mut bacc = [S::zero(); 4];
+    for s in 0..ns {
+        for pos in 0..4 {
+            bacc[pos] = bacc[pos].add(S::load(&d.dz2[s][pos]));
+        }
+    }
+    bacc[0].add(bacc[1]).add(bacc[2].add(bacc[3])).add_to(&mut g.b2);
+    // conv3: rows k in blocks of 4.
+    for kb in 0..16 {
+        let mut acc = [[S::zero(); 2]; 4];
+        for s in 0..ns {
+            let dzlo = S::ld(&d.dz3[s][..16]);
+            let dzhi = S::ld(&d.dz3[s][16..]);
+            for r in 0..4 {
+                let k = kb * 4 + r;
+                let v = S::splat(acts[s].h2[k / 16][k % 16]);
+                acc[r][0] = v.fma(dzlo, acc[r][0]);
+                acc[r][1] = v.fma(dzhi, acc[r][1]);
+            }
+        }
+        for r in 0..4 {
+            acc[r][0].add_to(&mut g.w3k[kb * 4 + r][..16]);
+            acc[r][1].add_to(&mut g.w3k[kb * 4 + r][16..]);
+        }
+    }
+    let mut bacc = [S::zero(); 2];
+    for s in 0..ns {
+        bacc[0] = bacc[0].add(S::ld(&d.dz3[s][..16]));
+        bacc[1] = bacc[1].add(S::ld(&d.dz3[s][16..]));
+    }
+    bacc[0].add_to(&mut g.b3[..16]);
+    bacc[1].add_to(&mut g.b3[16..]);
 }
 
 #[inline(always)]
-fn backward_sample(w: &Packed, x: &[f32], a: &Acts, dlogits: &[f32], g: &mut PackedGrad) {
-    let c = w.c;
-    // head
-    let mut dh3 = [0.0f32; C3];
-    for j in 0..w.n {
-        let d = dlogits[j];
-        g.b4[j] += d;
-        let gr = &mut g.w4[j];
-        let wr = &w.w4[j];
-        for o in 0..C3 {
-            gr[o] += d * a.h3[o];
-            dh3[o] += d * wr[o];
-        }
-    }
-    // conv3
-    let mut dz3 = [0.0f32; C3];
-    for o in 0..C3 {
-        dz3[o] = if a.h3[o] > 0.0 { dh3[o] } else { 0.0 };
-        g.b3[o] += dz3[o];
-    }
-    let mut dh2 = [0.0f32; 64];
-    for k in 0..64 {
-        let v = a.h2[k];
-        let gr = &mut g.w3k[k];
-        for o in 0..C3 {
-            gr[o] += v * dz3[o];
-        }
-    }
-    for o in 0..C3 {
-        let d = dz3[o];
-        let wr = &w.w3r[o];
-        for k in 0..64 {
-            dh2[k] += d * wr[k];
-        }
-    }
-    // conv2
-    let mut dp = [[0.0f32; C1]; 9];
-    for y in 0..2 {
-        for xx in 0..2 {
-            let pos = y * 2 + xx;
-            let mut dz2 = [0.0f32; C2];
-            for o in 0..C2 {
-                let h = a.h2[pos * C2 + o];
-                dz2[o] = if h > 0.0 { dh2[pos * C2 + o] } else { 0.0 };
-                g.b2[o] += dz2[o];
-            }
-            let mut dpatch = [0.0f32; 64];
-            for o in 0..C2 {
-                let d = dz2[o];
-                let wr = &w.w2r[o];
-                for k in 0..64 {
-                    dpatch[k] += d * wr[k];
-                }
-            }
-            for t in 0..4 {
-                let cell_i = (y + t / 2) * 3 + xx + t % 2;
-                let cell = &a.p[cell_i];
-                for ci in 0..C1 {
-                    let v = cell[ci];
-                    let gr = &mut g.w2k[t * C1 + ci];
-                    for o in 0..C2 {
-                        gr[o] += v * dz2[o];
-                    }
-                }
-                let dc = &mut dp[cell_i];
-                for ci in 0..C1 {
-                    dc[ci] += dpatch[t * C1 + ci];
-                }
-            }
-        }
-    }
-    // unpool + ReLU of conv1, then conv1's weight gradient
-    let mut dz1 = [[0.0f32; C1]; 36];
-    for py in 0..3 {
-        for px in 0..3 {
-            let r0 = (2 * py) * 6 + 2 * px;
-            let cells = [r0, r0 + 1, r0 + 6, r0 + 7];
-            let arg = &a.arg[py * 3 + px];
-            let d = &dp[py * 3 + px];
-            for (t, &cell) in cells.iter().enumerate() {
-                let h = &a.h1[cell];
-                let dzc = &mut dz1[cell];
-                for o in 0..C1 {
-                    dzc[o] = if arg[o] as usize == t && h[o] > 0.0 { d[o] } else { 0.0 };
-                }
-            }
-        }
-    }
-    for y in 0..6 {
-        for xx in 0..6 {
-            let dzc = &dz1[y * 6 + xx];
-            for o in 0..C1 {
-                g.b1[o] += dzc[o];
-            }
-            for ci in 0..c {
-                let base = ci * 49 + y * GRID + xx;
-                let px = [x[base], x[base + 1], x[base + GRID], x[base + GRID + 1]];
-                for t in 0..4 {
-                    let v = px[t];
-                    let gr = &mut g.w1k[ci * 4 + t];
-                    for o in 0..C1 {
-                        gr[o] += v * dzc[o];
-                    }
-                }
-            }
-        }
+fn forward_rows_g<S: V16>(w: &Packed, x: &[f32], out: &mut [f32]) {
+    let per = w.c * 49;
+    let mut a = ZERO_ACTS;
+    for (xs, o) in x.chunks_exact(per).zip(out.chunks_exact_mut(w.n)) {
+        forward_sample::<S>(w, xs, &mut a, o, false);
     }
 }
 
-fn new_acts() -> Acts {
-    Acts { h1: [[0.0; C1]; 36], arg: [[0; C1]; 9], p: [[0.0; C1]; 9], h2: [0.0; 64], h3: [0.0; C3] }
+dispatch_v16! {
+    /// Outputs `[rows, n]` for images `[rows, c, 7, 7]`.
+    fn forward_rows => forward_rows_g(w: &Packed, x: &[f32], out: &mut [f32])
 }
 
-multiversion! {
-    fn forward_rows(w: &Packed, x: &[f32], out: &mut [f32]) {
-        let per = w.c * 49;
-        let mut a = new_acts();
-        for (xs, o) in x.chunks_exact(per).zip(out.chunks_exact_mut(w.n)) {
-            forward_sample(w, xs, &mut a, o);
+#[inline(always)]
+fn train_rows_g<S: V16>(w: &Packed, x: &[f32], start: usize, len: usize, batch: usize, loss: &Loss, g: &mut PackedGrad) -> f64 {
+    let per = w.c * 49;
+    let mut acts = Box::new([ZERO_ACTS; BLOCK]);
+    let mut d = Box::new(ZERO_DELTAS);
+    let mut logits = vec![0.0f32; w.n];
+    let mut dl = vec![0.0f32; w.n];
+    let mut total = 0.0f64;
+    let mut i = start;
+    while i < start + len {
+        let ns = BLOCK.min(start + len - i);
+        let mut xs: [&[f32]; BLOCK] = [&[]; BLOCK];
+        for s in 0..ns {
+            let xi = &x[(i + s) * per..(i + s + 1) * per];
+            xs[s] = xi;
+            forward_sample::<S>(w, xi, &mut acts[s], &mut logits, true);
+            total += loss.row(i + s, batch, &logits, &mut dl);
+            backward_deltas::<S>(w, &acts[s], &dl, &mut d, s, g);
         }
+        block_weight_grads::<S>(w, &xs, &acts, &d, ns, g);
+        i += ns;
     }
+    total
 }
 
-multiversion! {
-    /// Loss of samples `start..start + len` and their summed gradient into `g` (zeroed first).
-    fn train_rows(w: &Packed, x: &[f32], start: usize, len: usize, batch: usize, loss: &Loss, g: &mut PackedGrad) -> f64 {
-        let per = w.c * 49;
-        let mut a = new_acts();
-        let mut logits = vec![0.0f32; w.n];
-        let mut dl = vec![0.0f32; w.n];
-        let mut total = 0.0f64;
-        for i in start..start + len {
-            let xs = &x[i * per..(i + 1) * per];
-            forward_sample(w, xs, &mut a, &mut logits);
-            total += loss.row(i, batch, &logits, &mut dl);
-            backward_sample(w, xs, &a, &dl, g);
-        }
-        total
-    }
+dispatch_v16! {
+    /// Loss of samples `start..start + len` and their summed gradient added to `g`.
+    fn train_rows => train_rows_g(w: &Packed, x: &[f32], start: usize, len: usize, batch: usize, loss: &Loss, g: &mut PackedGrad) -> f64
 }
 
 /// The hand-written CNN with its Adam state.
@@ -532,5 +610,45 @@ impl NativeCnn {
         self.adam.step(&mut self.params.data, &self.grad);
         self.repack();
         l as f32
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::nets::simd::Scalar16;
+
+    /// The portable path computes the same function as the dispatched SIMD path (which fuses
+    /// multiply-adds, hence a tolerance).
+    #[test]
+    fn portable_path_matches_simd_path() {
+        let (c, n, batch) = (6, 5, 11);
+        let p = cnn_init(c, n, 21);
+        let w = Packed::new(&p, c, n);
+        let mut r = crate::nets::SplitMix64::new(4);
+        use crate::nets::UniformRng;
+        let x: Vec<f32> = (0..batch * c * 49).map(|_| (r.next_u64() % 11) as f32).collect();
+        let labels: Vec<usize> = (0..batch).map(|i| i % n).collect();
+        let loss = Loss::CrossEntropy { labels: &labels };
+        let mut y0 = vec![0.0; batch * n];
+        let mut y1 = vec![0.0; batch * n];
+        forward_rows(&w, &x, &mut y0);
+        forward_rows_g::<Scalar16>(&w, &x, &mut y1);
+        for (a, b) in y0.iter().zip(&y1) {
+            assert!((a - b).abs() <= 1e-4 * (1.0 + b.abs()), "forward {a} vs {b}");
+        }
+        let mut g0 = PackedGrad::zeros(c, n);
+        let mut g1 = PackedGrad::zeros(c, n);
+        let l0 = train_rows(&w, &x, 0, batch, batch, &loss, &mut g0);
+        let l1 = train_rows_g::<Scalar16>(&w, &x, 0, batch, batch, &loss, &mut g1);
+        assert!((l0 - l1).abs() <= 1e-5 * l1.abs());
+        let mut f0 = vec![0.0; p.len()];
+        let mut f1 = vec![0.0; p.len()];
+        g0.unpack(c, n, &mut f0, &p);
+        g1.unpack(c, n, &mut f1, &p);
+        let scale = f1.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+        for (a, b) in f0.iter().zip(&f1) {
+            assert!((a - b).abs() <= 1e-4 * scale, "gradient {a} vs {b}");
+        }
     }
 }

@@ -82,31 +82,64 @@ unsafe fn matmul(
     }
 }
 
+/// Sum of the 16 lanes in a fixed order.
+#[inline(always)]
+fn hsum16(mut a: [f32; 16]) -> f32 {
+    for w in [8usize, 4, 2, 1] {
+        for l in 0..w {
+            a[l] += a[l + w];
+        }
+    }
+    a[0]
+}
+
 multiversion! {
-    /// `y[j] = b[j] + dot(w[j, :], x)` for a row-major `w` `[y.len(), x.len()]`.
+    /// `y[j] = b[j] + dot(w[j, :], x)` for a row-major `w` `[y.len(), x.len()]`, four rows at a
+    /// time so that each load of `x` feeds four products.
     fn matvec(w: &[f32], b: &[f32], x: &[f32], y: &mut [f32]) {
         let n_in = x.len();
-        for (j, yj) in y.iter_mut().enumerate() {
+        let n_out = y.len();
+        let full = n_in / 16 * 16;
+        let mut j = 0;
+        while j + 4 <= n_out {
+            let rows: [&[f32]; 4] = std::array::from_fn(|r| &w[(j + r) * n_in..(j + r + 1) * n_in]);
+            let mut acc = [[0.0f32; 16]; 4];
+            let mut k = 0;
+            while k < full {
+                let xx: &[f32; 16] = x[k..k + 16].try_into().unwrap();
+                for r in 0..4 {
+                    let wr: &[f32; 16] = rows[r][k..k + 16].try_into().unwrap();
+                    for l in 0..16 {
+                        acc[r][l] += wr[l] * xx[l];
+                    }
+                }
+                k += 16;
+            }
+            for r in 0..4 {
+                let mut s = 0.0f32;
+                for kk in full..n_in {
+                    s += rows[r][kk] * x[kk];
+                }
+                y[j + r] = b[j + r] + hsum16(acc[r]) + s;
+            }
+            j += 4;
+        }
+        while j < n_out {
             let row = &w[j * n_in..(j + 1) * n_in];
             let mut acc = [0.0f32; 16];
-            let mut rc = row.chunks_exact(16);
-            let mut xc = x.chunks_exact(16);
-            for (r, xx) in (&mut rc).zip(&mut xc) {
+            let mut k = 0;
+            while k < full {
                 for l in 0..16 {
-                    acc[l] += r[l] * xx[l];
+                    acc[l] += row[k + l] * x[k + l];
                 }
+                k += 16;
             }
             let mut s = 0.0f32;
-            for (r, xx) in rc.remainder().iter().zip(xc.remainder()) {
-                s += r * xx;
+            for kk in full..n_in {
+                s += row[kk] * x[kk];
             }
-            // Fixed-order tree sum of the lanes.
-            for w8 in [8usize, 4, 2, 1] {
-                for l in 0..w8 {
-                    acc[l] += acc[l + w8];
-                }
-            }
-            *yj = b[j] + acc[0] + s;
+            y[j] = b[j] + hsum16(acc) + s;
+            j += 1;
         }
     }
 }

@@ -60,4 +60,7 @@ pub enum NetError {
         /// Dtype in the file.
         found: String,
     },
+    /// An operation this engine or network does not support (e.g. a snapshot of a burn net).
+    #[error("{0}")]
+    Unsupported(String),
 }

@@ -30,7 +30,7 @@ mod tests;
 pub use categorical::Categorical;
 pub use cnn::GRID;
 pub use error::NetError;
-pub use params::{AdamConfig, ParamSet, ParamSpec};
+pub use params::{AdamConfig, OptimizerState, ParamSet, ParamSpec};
 pub use rng::{SplitMix64, UniformRng};
 
 use burn_ref::{BurnCnn, BurnMlp};
@@ -548,3 +548,45 @@ impl GridCnn {
         }
     }
 }
+
+
+/// Weights and optimizer state of a network, for resuming a run exactly (native engine only:
+/// the burn reference engine keeps its optimizer state inside burn).
+macro_rules! snapshot_impl {
+    ($ty:ty, $core:ident, $native:path) => {
+        impl $ty {
+            /// The weights (flat, in [`ParamSet`] order) and Adam's state.
+            pub fn snapshot(&self) -> Result<(Vec<f32>, OptimizerState), NetError> {
+                match &self.core {
+                    $native(m) => Ok((m.params.data.clone(), m.adam.export())),
+                    _ => Err(NetError::Unsupported("snapshots need the native engine".into())),
+                }
+            }
+
+            /// Restores what [`Self::snapshot`] gave.
+            pub fn restore(&mut self, params: &[f32], adam: &OptimizerState) -> Result<(), NetError> {
+                match &mut self.core {
+                    $native(m) => {
+                        if params.len() != m.params.data.len() || !m.adam.import(adam) {
+                            return Err(NetError::Unsupported(format!(
+                                "snapshot of {} parameters does not fit a network of {}",
+                                params.len(),
+                                m.params.data.len()
+                            )));
+                        }
+                        m.params.data.copy_from_slice(params);
+                        snapshot_impl!(@after $core m);
+                        Ok(())
+                    }
+                    _ => Err(NetError::Unsupported("snapshots need the native engine".into())),
+                }
+            }
+        }
+    };
+    (@after cnn $m:ident) => { $m.repack(); };
+    (@after mlp $m:ident) => {};
+}
+
+snapshot_impl!(GridCnn, cnn, CnnCore::Native);
+snapshot_impl!(PolicyMlp, mlp, MlpCore::Native);
+snapshot_impl!(QMlp, mlp, MlpCore::Native);

@@ -209,6 +209,14 @@ impl Default for AdamConfig {
     }
 }
 
+/// Adam's moments and step count, saved with a run so that resuming continues exactly.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct OptimizerState {
+    pub m: Vec<f32>,
+    pub v: Vec<f32>,
+    pub t: i32,
+}
+
 /// Adam state for a flat parameter vector (PyTorch's algorithm, no weight decay).
 #[derive(Debug, Clone)]
 pub(crate) struct Adam {
@@ -227,6 +235,22 @@ impl Adam {
         self.m.fill(0.0);
         self.v.fill(0.0);
         self.t = 0;
+    }
+
+    /// The moments and step count, for checkpoints.
+    pub fn export(&self) -> OptimizerState {
+        OptimizerState { m: self.m.clone(), v: self.v.clone(), t: self.t }
+    }
+
+    /// Restores what [`Adam::export`] gave; false (and unchanged) on a size mismatch.
+    pub fn import(&mut self, s: &OptimizerState) -> bool {
+        if s.m.len() != self.m.len() || s.v.len() != self.v.len() {
+            return false;
+        }
+        self.m.copy_from_slice(&s.m);
+        self.v.copy_from_slice(&s.v);
+        self.t = s.t;
+        true
     }
 
     /// One update of `params` with gradient `grad`.

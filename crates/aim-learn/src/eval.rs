@@ -1,0 +1,39 @@
+//! Evaluation: the agent alone, deterministic (mu_r), on held-out seeds.
+
+use aim_envs::Env;
+
+use crate::agent::{encode_obs, Policy, Spaces};
+
+/// Figures of one evaluation.
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct EvalResult {
+    pub episodes: u64,
+    pub success_rate: f64,
+    pub mean_return: f64,
+    pub mean_length: f64,
+    pub mean_cost: f64,
+}
+
+/// Runs `episodes` episodes with seeds `seed_start..`, the policy acting alone and greedily.
+pub fn evaluate(env: &mut dyn Env, policy: &Policy, spaces: &Spaces, episodes: u64, seed_start: u64) -> Result<EvalResult, aim_envs::EnvError> {
+    let (mut successes, mut ret, mut len, mut cost) = (0u64, 0.0, 0u64, 0.0);
+    for i in 0..episodes {
+        let (mut obs, _) = env.reset(Some(seed_start + i));
+        loop {
+            let a = policy.act(&encode_obs(&obs));
+            let step = env.step(&spaces.to_action(&a))?;
+            ret += step.reward;
+            cost += step.info.cost;
+            len += 1;
+            if step.info.success {
+                successes += 1;
+            }
+            if step.done() {
+                break;
+            }
+            obs = step.obs;
+        }
+    }
+    let n = episodes.max(1) as f64;
+    Ok(EvalResult { episodes, success_rate: successes as f64 / n, mean_return: ret / n, mean_length: len as f64 / n, mean_cost: cost / n })
+}

@@ -1,0 +1,641 @@
+//! The interactive training loop shared by every method, its run directory, and resuming.
+//!
+//! Each step: the agent proposes a_r = mu_r(s); the expert is asked for a_h (always: the gate and
+//! the analyses need it); the method's gate decides who acts; the executed step goes to B_h
+//! (expert) or B_r (agent); the method trains. The run stops when the expert-involved steps reach
+//! the budget. The agent is evaluated alone on held-out seeds every `eval_every` expert-involved
+//! steps (and at 0 and at the end).
+//!
+//! A run directory holds:
+//! - `config.toml`: the resolved configuration (every default filled in);
+//! - `metrics.csv`: one row per evaluation (columns in [`MetricsRow`]);
+//! - `summary.json`: the final figures ([`Summary`]);
+//! - `best.safetensors`, `last.safetensors`: pi_r at the best and at the last evaluation;
+//! - `state/`: everything needed to resume (networks, optimizers, buffers, generator, counters),
+//!   saved at the end of every episode in which an evaluation happened. `state/state.json` is
+//!   written last and names the generation of the files it belongs to, so a run killed at any
+//!   point resumes from the last complete state and, being deterministic, ends as if never
+//!   interrupted.
+//!
+//! Seeds: training episode k of run seed s is reset with `1_000_000 * (s + 1) + k`; evaluation
+//! uses `eval_seed_start..eval_seed_start + eval_episodes` (default 0..50), a disjoint range.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use aim_envs::registry::{ActionSet, MakeOptions};
+use aim_envs::rng::{splitmix64, Pcg64, Pcg64State};
+use aim_envs::Env;
+
+use crate::agent::{encode_obs, Policy, QNet, Spaces};
+use crate::algo::aim::{Aim, AimConfig};
+use crate::algo::bc::Bc;
+use crate::algo::hg_dagger::HgDagger;
+use crate::algo::{Learner, Losses, Method, METHODS};
+use crate::buffer::{Buffer, Transition};
+use crate::eval::{evaluate, EvalResult};
+use crate::expert::{make_expert, Expert};
+use crate::gate::Accounting;
+use crate::state;
+
+/// Seeds of training episodes start here (times seed + 1); evaluation seeds lie below.
+pub const TRAIN_SEED_STRIDE: u64 = 1_000_000;
+
+/// A training run's configuration. Every field has a default but `env` and `method`; the
+/// resolved configuration (defaults filled in) is saved in the run directory.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrainConfig {
+    /// Environment id (`MiniGrid-MultiRoom-N6-S6-v0`).
+    pub env: String,
+    /// `aim`, `bc` or `hg-dagger`.
+    pub method: String,
+    /// Seed of the run: networks, minibatches, training episodes.
+    #[serde(default)]
+    pub seed: u64,
+    /// Expert-involved steps the run may use (paper: 2,000).
+    #[serde(default = "default_budget")]
+    pub budget: u64,
+    /// MiniGrid action set: `paper` (left, right, forward, toggle) or `full`.
+    #[serde(default = "default_actions")]
+    pub actions: ActionSet,
+    /// Observations stacked (1: none; the authors' MiniGrid code used 4).
+    #[serde(default = "one")]
+    pub frame_stack: usize,
+    /// Adam learning rate of every network (paper: 1e-4).
+    #[serde(default = "default_lr")]
+    pub lr: f32,
+    /// Minibatch size (paper: 200 MiniGrid, 1024 MetaDrive).
+    #[serde(default)]
+    pub batch_size: Option<usize>,
+    /// Gradient steps per iteration (paper: 32 MiniGrid, 1 MetaDrive).
+    #[serde(default)]
+    pub grad_steps: Option<usize>,
+    /// Evaluate every this many expert-involved steps.
+    #[serde(default = "default_eval_every")]
+    pub eval_every: u64,
+    /// Episodes of each evaluation (paper: 50).
+    #[serde(default = "default_eval_episodes")]
+    pub eval_episodes: u64,
+    /// First seed of the held-out evaluation episodes.
+    #[serde(default)]
+    pub eval_seed_start: u64,
+    /// Safety stop: at most this many environment steps (default 50 x budget).
+    #[serde(default)]
+    pub max_total_steps: Option<u64>,
+    /// The simulated human's eps in f(a_r, a_h) for continuous actions (discrete: unused).
+    #[serde(default = "default_expert_eps")]
+    pub expert_eps: f32,
+    /// AIM's options.
+    #[serde(default)]
+    pub aim: AimConfig,
+}
+
+fn default_budget() -> u64 {
+    2000
+}
+fn default_actions() -> ActionSet {
+    ActionSet::Paper
+}
+fn one() -> usize {
+    1
+}
+fn default_lr() -> f32 {
+    1e-4
+}
+fn default_eval_every() -> u64 {
+    200
+}
+fn default_eval_episodes() -> u64 {
+    50
+}
+fn default_expert_eps() -> f32 {
+    0.1
+}
+
+impl TrainConfig {
+    /// A configuration with every default for `env` and `method`.
+    pub fn new(env: &str, method: &str) -> Self {
+        toml::from_str(&format!("env = {env:?}\nmethod = {method:?}\n")).expect("defaults parse")
+    }
+
+    /// Fills environment-dependent defaults (paper hyperparameters) and checks every value.
+    pub fn resolve(mut self, spaces: &Spaces) -> Result<Self, TrainError> {
+        let grid = spaces.grid_channels.is_some();
+        self.batch_size.get_or_insert(if grid { 200 } else { 1024 });
+        self.grad_steps.get_or_insert(if grid { 32 } else { 1 });
+        self.max_total_steps.get_or_insert(self.budget.saturating_mul(50));
+        self.validate()?;
+        Ok(self)
+    }
+
+    fn validate(&self) -> Result<(), TrainError> {
+        let bad = |key: &str, why: String| Err(TrainError::Config(format!("`{key}`: {why}")));
+        if !METHODS.contains(&self.method.as_str()) {
+            return bad("method", format!("unknown method `{}`; known: {}", self.method, METHODS.join(", ")));
+        }
+        if self.budget == 0 {
+            return bad("budget", "must be at least 1 expert-involved step".into());
+        }
+        if self.eval_every == 0 {
+            return bad("eval_every", "must be at least 1".into());
+        }
+        if self.eval_episodes == 0 {
+            return bad("eval_episodes", "must be at least 1".into());
+        }
+        if self.seed >= 1_000_000 {
+            return bad("seed", format!("{} is too large: seeds must be below 1000000", self.seed));
+        }
+        if self.eval_seed_start.saturating_add(self.eval_episodes) > TRAIN_SEED_STRIDE {
+            return bad("eval_seed_start", format!("evaluation seeds must stay below {TRAIN_SEED_STRIDE}, disjoint from training seeds"));
+        }
+        if !(self.lr > 0.0 && self.lr.is_finite()) {
+            return bad("lr", format!("must be a positive number, got {}", self.lr));
+        }
+        if self.batch_size == Some(0) {
+            return bad("batch_size", "must be at least 1".into());
+        }
+        if self.grad_steps == Some(0) {
+            return bad("grad_steps", "must be at least 1".into());
+        }
+        if self.frame_stack == 0 {
+            return bad("frame_stack", "must be at least 1".into());
+        }
+        if !(self.aim.delta > 0.0 && self.aim.delta < 1.0) {
+            return bad("aim.delta", format!("must lie in (0, 1), got {}", self.aim.delta));
+        }
+        if !(0.0..=1.0).contains(&self.aim.gamma) || !(0.0..=1.0).contains(&self.aim.tau) {
+            return bad("aim.gamma / aim.tau", "must lie in [0, 1]".into());
+        }
+        if self.aim.warmup_steps == Some(0) {
+            return bad("aim.warmup_steps", "must be at least 1".into());
+        }
+        Ok(())
+    }
+
+    pub fn make_options(&self) -> MakeOptions {
+        MakeOptions { actions: self.actions, frame_stack: self.frame_stack }
+    }
+
+    pub fn to_toml(&self) -> String {
+        toml::to_string(self).expect("config serialises")
+    }
+}
+
+/// Errors of training and evaluation.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum TrainError {
+    #[error("invalid configuration: {0}")]
+    Config(String),
+    #[error(transparent)]
+    Env(#[from] aim_envs::EnvError),
+    #[error(transparent)]
+    Spaces(#[from] crate::agent::SpaceError),
+    #[error(transparent)]
+    Expert(#[from] crate::expert::ExpertError),
+    #[error(transparent)]
+    Net(#[from] crate::nets::NetError),
+    #[error("{0}")]
+    Run(String),
+    #[error("{what} `{path}`: {source}")]
+    Io { what: &'static str, path: PathBuf, source: std::io::Error },
+}
+
+/// One row of `metrics.csv`.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct MetricsRow {
+    pub expert_involved_steps: u64,
+    pub expert_data: u64,
+    pub total_steps: u64,
+    pub episodes: u64,
+    /// Overall: expert data / total steps so far.
+    pub intervention_rate: f64,
+    /// Expert-controlled share of the steps since the previous row.
+    pub window_intervention_rate: f64,
+    pub success_rate: f64,
+    pub mean_return: f64,
+    pub mean_length: f64,
+    pub beta: Option<f64>,
+    pub eps: Option<f64>,
+    /// Mean BC loss since the previous row.
+    pub policy_loss: Option<f64>,
+    /// Mean proxy-Q loss J since the previous row.
+    pub proxy_q_loss: Option<f64>,
+    pub wall_s: f64,
+}
+
+impl MetricsRow {
+    pub const HEADER: &'static str = "expert_involved_steps,expert_data,total_steps,episodes,intervention_rate,window_intervention_rate,success_rate,mean_return,mean_length,beta,eps,policy_loss,proxy_q_loss,wall_s";
+
+    fn csv(&self) -> String {
+        let o = |v: Option<f64>| v.map(|x| format!("{x}")).unwrap_or_default();
+        format!(
+            "{},{},{},{},{},{},{},{},{},{},{},{},{},{:.3}",
+            self.expert_involved_steps,
+            self.expert_data,
+            self.total_steps,
+            self.episodes,
+            self.intervention_rate,
+            self.window_intervention_rate,
+            self.success_rate,
+            self.mean_return,
+            self.mean_length,
+            o(self.beta),
+            o(self.eps),
+            o(self.policy_loss),
+            o(self.proxy_q_loss),
+            self.wall_s
+        )
+    }
+}
+
+/// Figures of a checkpoint in the summary.
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct CheckpointFigures {
+    pub success_rate: f64,
+    pub mean_return: f64,
+    pub mean_length: f64,
+    /// Expert-involved steps when the checkpoint was taken.
+    pub expert_involved_steps: u64,
+}
+
+/// `summary.json`.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Summary {
+    pub method: String,
+    pub env: String,
+    pub seed: u64,
+    pub expert_involved_steps: u64,
+    pub expert_data: u64,
+    pub total_steps: u64,
+    pub intervention_rate: f64,
+    pub takeovers: u64,
+    pub episodes: u64,
+    pub best: CheckpointFigures,
+    pub last: CheckpointFigures,
+    /// Intervention rate (expert-controlled share) in each quarter of the steps after warm-up.
+    pub intervention_rate_quarters: [f64; 4],
+    pub wall_s: f64,
+}
+
+/// What the loop reports as it goes.
+#[derive(Debug, Clone, Copy)]
+pub struct Progress {
+    pub expert_involved_steps: u64,
+    pub budget: u64,
+    pub total_steps: u64,
+    pub last_eval: Option<EvalResult>,
+}
+
+/// Everything a run holds in memory; what `state/` saves.
+pub struct Run {
+    pub cfg: TrainConfig,
+    pub spaces: Spaces,
+    env: Box<dyn Env>,
+    eval_env: Box<dyn Env>,
+    expert: Box<dyn Expert>,
+    pub learner: Learner,
+    pub method: Box<dyn Method>,
+    pub acc: Accounting,
+    pub rows: Vec<MetricsRow>,
+    /// Per step: bit 0 expert acted, bit 1 expert involved, bit 2 during warm-up.
+    pub control_log: Vec<u8>,
+    best: Option<CheckpointFigures>,
+    next_eval: u64,
+    losses: LossMeans,
+    window_start: (u64, u64),
+    wall_offset: f64,
+}
+
+#[derive(Debug, Clone, Copy, Default, serde::Serialize, serde::Deserialize)]
+struct LossMeans {
+    policy: (f64, u64),
+    proxy_q: (f64, u64),
+}
+
+impl LossMeans {
+    fn add(&mut self, l: Losses) {
+        if let Some(p) = l.policy {
+            self.policy.0 += p as f64;
+            self.policy.1 += 1;
+        }
+        if let Some(q) = l.proxy_q {
+            self.proxy_q.0 += q as f64;
+            self.proxy_q.1 += 1;
+        }
+    }
+    fn take(&mut self) -> (Option<f64>, Option<f64>) {
+        let m = |(s, n): (f64, u64)| (n > 0).then(|| s / n as f64);
+        let out = (m(self.policy), m(self.proxy_q));
+        *self = Self::default();
+        out
+    }
+}
+
+/// Makes the method named by the configuration.
+fn make_method(cfg: &TrainConfig, spaces: &Spaces, seed: u64) -> Box<dyn Method> {
+    match cfg.method.as_str() {
+        "bc" => Box::new(Bc),
+        "hg-dagger" => Box::new(HgDagger { expert_eps: cfg.expert_eps }),
+        "aim" => {
+            let mut acfg = cfg.aim.clone();
+            acfg.expert_eps = cfg.expert_eps;
+            Box::new(Aim::new(acfg, QNet::new(spaces, cfg.lr, seed)))
+        }
+        other => unreachable!("validated method {other}"),
+    }
+}
+
+impl Run {
+    /// A fresh run from a configuration (resolved and validated here).
+    pub fn new(cfg: TrainConfig) -> Result<Self, TrainError> {
+        let options = cfg.make_options();
+        let env = aim_envs::make_with(&cfg.env, &options)?;
+        let eval_env = aim_envs::make_with(&cfg.env, &options)?;
+        let spaces = Spaces::new(&env.observation_space(), &env.action_space())?;
+        let cfg = cfg.resolve(&spaces)?;
+        let expert = make_expert(&*env, cfg.actions)?;
+        let s = cfg.seed;
+        let learner = Learner {
+            spaces: spaces.clone(),
+            policy: Policy::new(&spaces, cfg.lr, splitmix64(s ^ 0x9011C7)),
+            human: Buffer::new(spaces.obs_dim, spaces.act_dim),
+            novice: Buffer::new(spaces.obs_dim, spaces.act_dim),
+            rng: Pcg64::from_seed(splitmix64(s ^ 0xBA7C4)),
+            batch_size: cfg.batch_size.expect("resolved"),
+            grad_steps: cfg.grad_steps.expect("resolved"),
+        };
+        let method = make_method(&cfg, &spaces, splitmix64(s ^ 0x9F0C5));
+        Ok(Self {
+            cfg,
+            spaces,
+            env,
+            eval_env,
+            expert,
+            learner,
+            method,
+            acc: Accounting::default(),
+            rows: Vec::new(),
+            control_log: Vec::new(),
+            best: None,
+            next_eval: 0,
+            losses: LossMeans::default(),
+            window_start: (0, 0),
+            wall_offset: 0.0,
+        })
+    }
+
+    fn train_seed(&self, episode: u64) -> u64 {
+        TRAIN_SEED_STRIDE * (self.cfg.seed + 1) + episode
+    }
+
+    fn done(&self) -> bool {
+        self.acc.expert_involved_steps >= self.cfg.budget || self.acc.total_steps >= self.cfg.max_total_steps.expect("resolved")
+    }
+
+    /// Runs (or continues) training to the end of the budget. `dir`: the run directory, where
+    /// checkpoints, metrics and the summary are written. `progress` is called after every step.
+    pub fn train(&mut self, dir: &Path, progress: &mut dyn FnMut(&Progress)) -> Result<Summary, TrainError> {
+        let start = Instant::now();
+        let wall = |offset: f64| offset + start.elapsed().as_secs_f64();
+        while !self.done() {
+            // One episode.
+            let (mut obs, _) = self.env.reset(Some(self.train_seed(self.acc.episodes)));
+            let mut s = encode_obs(&obs);
+            let mut prev_expert = false;
+            let mut evaluated = false;
+            loop {
+                if self.acc.expert_involved_steps >= self.next_eval {
+                    self.evaluate(dir, wall(self.wall_offset))?;
+                    evaluated = true;
+                }
+                if self.done() {
+                    break;
+                }
+                let a_r = self.learner.policy.act(&s);
+                let a_h = self.spaces.from_action(&self.expert.act(&*self.env, &obs)?);
+                let warming = self.method.gate_values().beta.is_none();
+                let control = self.method.gate(&self.learner, &s, &a_r, &a_h, prev_expert);
+                let a = if control.expert_acts { &a_h } else { &a_r };
+                let step = self.env.step(&self.spaces.to_action(a))?;
+                let s_next = encode_obs(&step.obs);
+                let t = Transition { obs: s, action: a.clone(), next_obs: s_next.clone(), terminated: step.terminated, agent_action: a_r.clone() };
+                if control.expert_acts {
+                    self.learner.human.push(&t);
+                } else {
+                    self.learner.novice.push(&t);
+                }
+                self.acc.record(control, prev_expert);
+                self.control_log.push(control.expert_acts as u8 | (control.expert_involved as u8) << 1 | (warming as u8) << 2);
+                let l = self.method.after_step(&mut self.learner, control);
+                self.losses.add(l);
+                prev_expert = control.expert_acts;
+                progress(&Progress {
+                    expert_involved_steps: self.acc.expert_involved_steps,
+                    budget: self.cfg.budget,
+                    total_steps: self.acc.total_steps,
+                    last_eval: self.rows.last().map(|r| EvalResult { episodes: self.cfg.eval_episodes, success_rate: r.success_rate, mean_return: r.mean_return, mean_length: r.mean_length, mean_cost: 0.0 }),
+                });
+                if step.done() {
+                    break;
+                }
+                s = s_next;
+                obs = step.obs;
+            }
+            self.acc.episodes += 1;
+            let l = self.method.after_episode(&mut self.learner);
+            self.losses.add(l);
+            if evaluated && !self.done() {
+                state::save(self, dir, wall(self.wall_offset))?;
+            }
+        }
+        // The final evaluation, unless one was just made at this very point.
+        if self.rows.last().map(|r| r.total_steps) != Some(self.acc.total_steps) {
+            self.evaluate(dir, wall(self.wall_offset))?;
+        }
+        let summary = self.summary(wall(self.wall_offset));
+        state::save(self, dir, wall(self.wall_offset))?;
+        state::write_atomic(&dir.join("summary.json"), serde_json::to_string_pretty(&summary).expect("json").as_bytes())?;
+        Ok(summary)
+    }
+
+    /// Evaluates pi_r alone, appends a metrics row, and saves the best and last checkpoints.
+    fn evaluate(&mut self, dir: &Path, wall_s: f64) -> Result<(), TrainError> {
+        let r = evaluate(&mut *self.eval_env, &self.learner.policy, &self.spaces, self.cfg.eval_episodes, self.cfg.eval_seed_start)?;
+        let (policy_loss, proxy_q_loss) = self.losses.take();
+        let g = self.method.gate_values();
+        let (t0, e0) = self.window_start;
+        let dt = self.acc.total_steps - t0;
+        let row = MetricsRow {
+            expert_involved_steps: self.acc.expert_involved_steps,
+            expert_data: self.acc.expert_data,
+            total_steps: self.acc.total_steps,
+            episodes: self.acc.episodes,
+            intervention_rate: self.acc.intervention_rate(),
+            window_intervention_rate: if dt == 0 { 0.0 } else { (self.acc.expert_data - e0) as f64 / dt as f64 },
+            success_rate: r.success_rate,
+            mean_return: r.mean_return,
+            mean_length: r.mean_length,
+            beta: g.beta.filter(|b| b.is_finite()),
+            eps: g.eps,
+            policy_loss,
+            proxy_q_loss,
+            wall_s,
+        };
+        self.window_start = (self.acc.total_steps, self.acc.expert_data);
+        let figures = CheckpointFigures { success_rate: r.success_rate, mean_return: r.mean_return, mean_length: r.mean_length, expert_involved_steps: self.acc.expert_involved_steps };
+        let better = match self.best {
+            None => true,
+            Some(b) => (r.success_rate, r.mean_return) > (b.success_rate, b.mean_return),
+        };
+        state::save_policy(&self.learner.policy, &dir.join("last.safetensors"))?;
+        if better {
+            self.best = Some(figures);
+            state::save_policy(&self.learner.policy, &dir.join("best.safetensors"))?;
+        }
+        self.rows.push(row);
+        write_metrics(dir, &self.rows)?;
+        self.next_eval = (self.acc.expert_involved_steps / self.cfg.eval_every + 1) * self.cfg.eval_every;
+        Ok(())
+    }
+
+    fn summary(&self, wall_s: f64) -> Summary {
+        let last = self.rows.last().expect("evaluated at the end");
+        // Quarters of the steps after warm-up.
+        let after: Vec<u8> = self.control_log.iter().copied().filter(|c| c & 4 == 0).collect();
+        let mut quarters = [0.0; 4];
+        for (q, slot) in quarters.iter_mut().enumerate() {
+            let (a, b) = (after.len() * q / 4, after.len() * (q + 1) / 4);
+            if b > a {
+                *slot = after[a..b].iter().filter(|&&c| c & 1 == 1).count() as f64 / (b - a) as f64;
+            }
+        }
+        Summary {
+            method: self.cfg.method.clone(),
+            env: self.cfg.env.clone(),
+            seed: self.cfg.seed,
+            expert_involved_steps: self.acc.expert_involved_steps,
+            expert_data: self.acc.expert_data,
+            total_steps: self.acc.total_steps,
+            intervention_rate: self.acc.intervention_rate(),
+            takeovers: self.acc.takeovers,
+            episodes: self.acc.episodes,
+            best: self.best.unwrap_or_default(),
+            last: CheckpointFigures { success_rate: last.success_rate, mean_return: last.mean_return, mean_length: last.mean_length, expert_involved_steps: last.expert_involved_steps },
+            intervention_rate_quarters: quarters,
+            wall_s,
+        }
+    }
+
+    /// The resumable state besides networks and buffers.
+    pub(crate) fn scalars(&self, wall_s: f64) -> serde_json::Value {
+        serde_json::json!({
+            "acc": self.acc,
+            "rows": self.rows,
+            "best": self.best,
+            "next_eval": self.next_eval,
+            "losses": self.losses,
+            "window_start": self.window_start,
+            "wall_s": wall_s,
+            "rng": rng_to_json(&self.learner.rng.state()),
+            "method": self.method.state(),
+        })
+    }
+
+    pub(crate) fn restore_scalars(&mut self, v: &serde_json::Value) -> Result<(), String> {
+        let get = |k: &str| v.get(k).cloned().ok_or_else(|| format!("missing `{k}`"));
+        self.acc = serde_json::from_value(get("acc")?).map_err(|e| e.to_string())?;
+        self.rows = serde_json::from_value(get("rows")?).map_err(|e| e.to_string())?;
+        self.best = serde_json::from_value(get("best")?).map_err(|e| e.to_string())?;
+        self.next_eval = serde_json::from_value(get("next_eval")?).map_err(|e| e.to_string())?;
+        self.losses = serde_json::from_value(get("losses")?).map_err(|e| e.to_string())?;
+        self.window_start = serde_json::from_value(get("window_start")?).map_err(|e| e.to_string())?;
+        self.wall_offset = get("wall_s")?.as_f64().unwrap_or(0.0);
+        self.learner.rng = Pcg64::from_state(rng_from_json(&get("rng")?)?);
+        self.method.restore(&get("method")?)
+    }
+}
+
+fn rng_to_json(s: &Pcg64State) -> serde_json::Value {
+    serde_json::json!({ "state": s.state.to_string(), "inc": s.inc.to_string(), "has_uint32": s.has_uint32, "uinteger": s.uinteger })
+}
+
+fn rng_from_json(v: &serde_json::Value) -> Result<Pcg64State, String> {
+    let num = |k: &str| v[k].as_str().and_then(|s| s.parse::<u128>().ok()).ok_or_else(|| format!("rng `{k}`"));
+    Ok(Pcg64State {
+        state: num("state")?,
+        inc: num("inc")?,
+        has_uint32: v["has_uint32"].as_bool().ok_or("rng has_uint32")?,
+        uinteger: v["uinteger"].as_u64().ok_or("rng uinteger")? as u32,
+    })
+}
+
+/// Rewrites `metrics.csv` with all rows (atomically).
+fn write_metrics(dir: &Path, rows: &[MetricsRow]) -> Result<(), TrainError> {
+    let mut text = String::from(MetricsRow::HEADER);
+    text.push('\n');
+    for r in rows {
+        text.push_str(&r.csv());
+        text.push('\n');
+    }
+    state::write_atomic(&dir.join("metrics.csv"), text.as_bytes())
+}
+
+/// Starts a new run in `dir`, which must not exist or be empty.
+pub fn start(cfg: TrainConfig, dir: &Path, progress: &mut dyn FnMut(&Progress)) -> Result<Summary, TrainError> {
+    if dir.exists() {
+        let empty = std::fs::read_dir(dir).map_err(|source| TrainError::Io { what: "cannot read run directory", path: dir.into(), source })?.next().is_none();
+        if !empty {
+            return Err(TrainError::Run(format!(
+                "`{}` is not empty: refusing to overwrite it (resume a run with --resume {}, or choose another --out)",
+                dir.display(),
+                dir.display()
+            )));
+        }
+    }
+    let mut run = Run::new(cfg)?;
+    std::fs::create_dir_all(dir).map_err(|source| TrainError::Io { what: "cannot create run directory", path: dir.into(), source })?;
+    state::write_atomic(&dir.join("config.toml"), run.cfg.to_toml().as_bytes())?;
+    run.train(dir, progress)
+}
+
+/// Loads a run directory's configuration (`config.toml`).
+pub fn load_config(dir: &Path) -> Result<TrainConfig, TrainError> {
+    let path = dir.join("config.toml");
+    if !dir.is_dir() {
+        return Err(TrainError::Run(format!("`{}` is not a directory", dir.display())));
+    }
+    let text = std::fs::read_to_string(&path)
+        .map_err(|_| TrainError::Run(format!("`{}` is not a run directory: it has no config.toml", dir.display())))?;
+    toml::from_str(&text).map_err(|e| TrainError::Config(format!("{}: {e}", path.display())))
+}
+
+/// Continues the run in `dir` from its last saved state (or from the start if none was saved).
+/// A finished run is reported as it is.
+pub fn resume(dir: &Path, progress: &mut dyn FnMut(&Progress)) -> Result<Summary, TrainError> {
+    let cfg = load_config(dir)?;
+    let mut run = Run::new(cfg)?;
+    state::load(&mut run, dir)?;
+    if run.done() {
+        if let Ok(text) = std::fs::read_to_string(dir.join("summary.json")) {
+            if let Ok(s) = serde_json::from_str(&text) {
+                return Ok(s);
+            }
+        }
+    }
+    run.train(dir, progress)
+}
+
+/// Evaluates the weights at `path` (a run's `best.safetensors` or `last.safetensors`) with the
+/// run's configuration, on `episodes` episodes from `seed_start` (default: the run's
+/// evaluation seeds).
+pub fn evaluate_checkpoint(cfg: TrainConfig, path: &Path, episodes: u64, seed_start: Option<u64>) -> Result<(EvalResult, TrainConfig), TrainError> {
+    let mut env = aim_envs::make_with(&cfg.env, &cfg.make_options())?;
+    let spaces = Spaces::new(&env.observation_space(), &env.action_space())?;
+    let cfg = cfg.resolve(&spaces)?;
+    let mut policy = Policy::new(&spaces, cfg.lr, 0);
+    policy.load(path)?;
+    let r = evaluate(&mut *env, &policy, &spaces, episodes, seed_start.unwrap_or(cfg.eval_seed_start))?;
+    Ok((r, cfg))
+}
