@@ -9,6 +9,9 @@
 //! rayon; their gradients are summed in chunk order, so the result is the same for every thread
 //! count. Inner loops run over the 16 or 32 output channels and vectorise.
 
+// Kernels index several arrays with the same loop counter; iterators would hide that.
+#![allow(clippy::needless_range_loop)]
+
 use super::loss::Loss;
 use super::params::{torch_bound, Adam, AdamConfig, ParamSet};
 use super::rng::SplitMix64;

@@ -3,10 +3,13 @@
 //! Layout: activations row-major `[batch, features]`; layer `i` has `l{i}.weight` `[out, in]` and
 //! `l{i}.bias` `[out]` (PyTorch's layout), hidden layers ReLU, last layer [`OutAct`].
 
+// Kernels index several arrays with the same loop counter; iterators would hide that.
+#![allow(clippy::needless_range_loop)]
+
 use super::loss::{Loss, OutAct};
 use super::params::{torch_bound, Adam, AdamConfig, ParamSet};
 use super::rng::SplitMix64;
-use super::simd::multiversion;
+use super::simd::{dispatch_v16, multiversion, V16};
 
 /// Parameter names and shapes of an MLP with layer widths `dims` (`[in, h1, .., out]`).
 pub(crate) fn mlp_params(dims: &[usize]) -> ParamSet {
@@ -82,66 +85,48 @@ unsafe fn matmul(
     }
 }
 
-/// Sum of the 16 lanes in a fixed order.
+/// `y[j] = b[j] + dot(w[j, :], x)` for `R` consecutive rows starting at `j`.
 #[inline(always)]
-fn hsum16(mut a: [f32; 16]) -> f32 {
-    for w in [8usize, 4, 2, 1] {
-        for l in 0..w {
-            a[l] += a[l + w];
+fn matvec_rows<S: V16, const R: usize>(w: &[f32], b: &[f32], x: &[f32], y: &mut [f32], j: usize) {
+    let n_in = x.len();
+    let full = n_in / 16 * 16;
+    let rows: [&[f32]; R] = std::array::from_fn(|r| &w[(j + r) * n_in..(j + r + 1) * n_in]);
+    let mut acc = [S::zero(); R];
+    let mut k = 0;
+    while k < full {
+        let xv = S::ld(&x[k..]);
+        for r in 0..R {
+            acc[r] = S::ld(&rows[r][k..]).fma(xv, acc[r]);
         }
+        k += 16;
     }
-    a[0]
+    for r in 0..R {
+        let mut s = 0.0f32;
+        for kk in full..n_in {
+            s += rows[r][kk] * x[kk];
+        }
+        y[j + r] = b[j + r] + acc[r].hsum() + s;
+    }
 }
 
-multiversion! {
-    /// `y[j] = b[j] + dot(w[j, :], x)` for a row-major `w` `[y.len(), x.len()]`, four rows at a
-    /// time so that each load of `x` feeds four products.
-    fn matvec(w: &[f32], b: &[f32], x: &[f32], y: &mut [f32]) {
-        let n_in = x.len();
-        let n_out = y.len();
-        let full = n_in / 16 * 16;
-        let mut j = 0;
-        while j + 4 <= n_out {
-            let rows: [&[f32]; 4] = std::array::from_fn(|r| &w[(j + r) * n_in..(j + r + 1) * n_in]);
-            let mut acc = [[0.0f32; 16]; 4];
-            let mut k = 0;
-            while k < full {
-                let xx: &[f32; 16] = x[k..k + 16].try_into().unwrap();
-                for r in 0..4 {
-                    let wr: &[f32; 16] = rows[r][k..k + 16].try_into().unwrap();
-                    for l in 0..16 {
-                        acc[r][l] += wr[l] * xx[l];
-                    }
-                }
-                k += 16;
-            }
-            for r in 0..4 {
-                let mut s = 0.0f32;
-                for kk in full..n_in {
-                    s += rows[r][kk] * x[kk];
-                }
-                y[j + r] = b[j + r] + hsum16(acc[r]) + s;
-            }
-            j += 4;
-        }
-        while j < n_out {
-            let row = &w[j * n_in..(j + 1) * n_in];
-            let mut acc = [0.0f32; 16];
-            let mut k = 0;
-            while k < full {
-                for l in 0..16 {
-                    acc[l] += row[k + l] * x[k + l];
-                }
-                k += 16;
-            }
-            let mut s = 0.0f32;
-            for kk in full..n_in {
-                s += row[kk] * x[kk];
-            }
-            y[j] = b[j] + hsum16(acc) + s;
-            j += 1;
-        }
+/// `y[j] = b[j] + dot(w[j, :], x)` for a row-major `w` `[y.len(), x.len()]`, eight rows at a
+/// time (eight independent accumulators, each load of `x` feeding eight products).
+#[inline(always)]
+fn matvec_g<S: V16>(w: &[f32], b: &[f32], x: &[f32], y: &mut [f32]) {
+    let n_out = y.len();
+    let mut j = 0;
+    while j + 8 <= n_out {
+        matvec_rows::<S, 8>(w, b, x, y, j);
+        j += 8;
     }
+    while j < n_out {
+        matvec_rows::<S, 1>(w, b, x, y, j);
+        j += 1;
+    }
+}
+
+dispatch_v16! {
+    fn matvec => matvec_g(w: &[f32], b: &[f32], x: &[f32], y: &mut [f32])
 }
 
 multiversion! {

@@ -222,7 +222,7 @@ impl MlpCore {
 }
 
 fn batch_of(len: usize, per: usize, what: &str) -> usize {
-    assert!(per > 0 && len % per == 0, "{what}: length {len} is not a multiple of {per}");
+    assert!(per > 0 && len.is_multiple_of(per), "{what}: length {len} is not a multiple of {per}");
     len / per
 }
 

@@ -4,6 +4,9 @@
 //! [`multiversion!`] compiles each one three times (AVX-512F, AVX2+FMA, baseline) and picks the
 //! best the CPU has. No `mul_add` is used, so every path computes the same rounded results.
 
+// Kernels index several arrays with the same loop counter; iterators would hide that.
+#![allow(clippy::needless_range_loop)]
+
 use std::sync::atomic::{AtomicU8, Ordering};
 
 static LEVEL: AtomicU8 = AtomicU8::new(0);
