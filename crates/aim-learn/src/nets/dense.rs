@@ -9,7 +9,7 @@
 use super::loss::{Loss, OutAct};
 use super::params::{torch_bound, Adam, AdamConfig, ParamSet};
 use super::rng::SplitMix64;
-use super::simd::{dispatch_v16, multiversion, V16};
+use super::simd::{multiversion, V16};
 
 /// Parameter names and shapes of an MLP with layer widths `dims` (`[in, h1, .., out]`).
 pub(crate) fn mlp_params(dims: &[usize]) -> ParamSet {
@@ -125,8 +125,22 @@ fn matvec_g<S: V16>(w: &[f32], b: &[f32], x: &[f32], y: &mut [f32]) {
     }
 }
 
-dispatch_v16! {
-    fn matvec => matvec_g(w: &[f32], b: &[f32], x: &[f32], y: &mut [f32])
+/// [`matvec_g`] on AVX2 where available. AVX2 even on AVX-512 machines: the rows (259 or 256
+/// floats) are not 64-byte aligned, and the split 512-bit loads made batch-1 acting slower
+/// (11.3 us against 9.1 us for the 259-256-256-2 MLP, measured here).
+fn matvec(w: &[f32], b: &[f32], x: &[f32], y: &mut [f32]) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        #[target_feature(enable = "avx2,fma")]
+        unsafe fn v3(w: &[f32], b: &[f32], x: &[f32], y: &mut [f32]) {
+            matvec_g::<super::simd::Avx2x2>(w, b, x, y)
+        }
+        if super::simd::level() >= 3 {
+            // SAFETY: the CPU has AVX2 and FMA (checked at run time).
+            return unsafe { v3(w, b, x, y) };
+        }
+    }
+    matvec_g::<super::simd::Scalar16>(w, b, x, y)
 }
 
 multiversion! {
