@@ -496,3 +496,11 @@ fn training_is_deterministic_and_independent_of_thread_count() {
     let c = run(1);
     assert_eq!(a, c, "native results do not depend on the thread count");
 }
+
+#[test]
+fn networks_are_send_and_sync() {
+    fn send<T: Send + Sync>() {}
+    send::<PolicyMlp>();
+    send::<QMlp>();
+    send::<GridCnn>();
+}
