@@ -1,7 +1,7 @@
 //! Learning components of the AIM reference implementation.
 //!
 //! [`nets`]: the policy and proxy-Q networks with their training steps (hand-written kernels, with
-//! burn 0.22 flex as the reference engine). [`bench`]: the network speed benchmark behind
+//! burn 0.22 flex as the reference engine). [`bench`](mod@bench): the network speed benchmark behind
 //! `aim bench nn`.
 
 pub mod agent;
