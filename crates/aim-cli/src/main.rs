@@ -21,6 +21,10 @@ struct Cli {
 
 #[derive(Debug, Subcommand)]
 enum Command {
+    /// Train an agent with an expert in the loop (AIM, BC, HG-DAgger).
+    Train(commands::train::TrainArgs),
+    /// Re-evaluate a run's checkpoint on held-out seeds.
+    Eval(commands::train::EvalArgs),
     /// List the registered environments and their spaces.
     Envs(commands::envs::Args),
     /// MiniGrid tools (conformance against recordings of the Python package).
@@ -39,6 +43,8 @@ enum Command {
 fn run() -> anyhow::Result<ExitCode> {
     let cli = Cli::parse();
     match cli.command {
+        Command::Train(args) => commands::train::run_train(args),
+        Command::Eval(args) => commands::train::run_eval(args),
         Command::Envs(args) => commands::envs::run(args),
         Command::Minigrid(cmd) => commands::minigrid::run(cmd),
         Command::Expert(cmd) => commands::expert::run(cmd),

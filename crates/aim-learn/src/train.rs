@@ -64,7 +64,7 @@ pub struct TrainConfig {
     pub frame_stack: usize,
     /// Adam learning rate of every network (paper: 1e-4).
     #[serde(default = "default_lr")]
-    pub lr: f32,
+    pub lr: f64,
     /// Minibatch size (paper: 200 MiniGrid, 1024 MetaDrive).
     #[serde(default)]
     pub batch_size: Option<usize>,
@@ -85,7 +85,7 @@ pub struct TrainConfig {
     pub max_total_steps: Option<u64>,
     /// The simulated human's eps in f(a_r, a_h) for continuous actions (discrete: unused).
     #[serde(default = "default_expert_eps")]
-    pub expert_eps: f32,
+    pub expert_eps: f64,
     /// AIM's options.
     #[serde(default)]
     pub aim: AimConfig,
@@ -100,7 +100,7 @@ fn default_actions() -> ActionSet {
 fn one() -> usize {
     1
 }
-fn default_lr() -> f32 {
+fn default_lr() -> f64 {
     1e-4
 }
 fn default_eval_every() -> u64 {
@@ -109,7 +109,7 @@ fn default_eval_every() -> u64 {
 fn default_eval_episodes() -> u64 {
     50
 }
-fn default_expert_eps() -> f32 {
+fn default_expert_eps() -> f64 {
     0.1
 }
 
@@ -198,6 +198,9 @@ pub enum TrainError {
     Net(#[from] crate::nets::NetError),
     #[error("{0}")]
     Run(String),
+    /// The progress callback asked to stop; the run can be resumed from its last saved state.
+    #[error("interrupted; resume with --resume")]
+    Interrupted,
     #[error("{what} `{path}`: {source}")]
     Io { what: &'static str, path: PathBuf, source: std::io::Error },
 }
@@ -337,11 +340,9 @@ impl LossMeans {
 fn make_method(cfg: &TrainConfig, spaces: &Spaces, seed: u64) -> Box<dyn Method> {
     match cfg.method.as_str() {
         "bc" => Box::new(Bc),
-        "hg-dagger" => Box::new(HgDagger { expert_eps: cfg.expert_eps }),
+        "hg-dagger" => Box::new(HgDagger { expert_eps: cfg.expert_eps as f32 }),
         "aim" => {
-            let mut acfg = cfg.aim.clone();
-            acfg.expert_eps = cfg.expert_eps;
-            Box::new(Aim::new(acfg, QNet::new(spaces, cfg.lr, seed)))
+            Box::new(Aim::new(cfg.aim.clone(), cfg.expert_eps as f32, QNet::new(spaces, cfg.lr as f32, seed)))
         }
         other => unreachable!("validated method {other}"),
     }
@@ -359,7 +360,7 @@ impl Run {
         let s = cfg.seed;
         let learner = Learner {
             spaces: spaces.clone(),
-            policy: Policy::new(&spaces, cfg.lr, splitmix64(s ^ 0x9011C7)),
+            policy: Policy::new(&spaces, cfg.lr as f32, splitmix64(s ^ 0x9011C7)),
             human: Buffer::new(spaces.obs_dim, spaces.act_dim),
             novice: Buffer::new(spaces.obs_dim, spaces.act_dim),
             rng: Pcg64::from_seed(splitmix64(s ^ 0xBA7C4)),
@@ -395,8 +396,9 @@ impl Run {
     }
 
     /// Runs (or continues) training to the end of the budget. `dir`: the run directory, where
-    /// checkpoints, metrics and the summary are written. `progress` is called after every step.
-    pub fn train(&mut self, dir: &Path, progress: &mut dyn FnMut(&Progress)) -> Result<Summary, TrainError> {
+    /// checkpoints, metrics and the summary are written. `progress` is called after every step;
+    /// returning false stops the run ([`TrainError::Interrupted`]) as a kill would.
+    pub fn train(&mut self, dir: &Path, progress: &mut dyn FnMut(&Progress) -> bool) -> Result<Summary, TrainError> {
         let start = Instant::now();
         let wall = |offset: f64| offset + start.elapsed().as_secs_f64();
         while !self.done() {
@@ -415,7 +417,7 @@ impl Run {
                 }
                 let a_r = self.learner.policy.act(&s);
                 let a_h = self.spaces.from_action(&self.expert.act(&*self.env, &obs)?);
-                let warming = self.method.gate_values().beta.is_none();
+                let warming = self.method.in_warm_up();
                 let control = self.method.gate(&self.learner, &s, &a_r, &a_h, prev_expert);
                 let a = if control.expert_acts { &a_h } else { &a_r };
                 let step = self.env.step(&self.spaces.to_action(a))?;
@@ -431,12 +433,15 @@ impl Run {
                 let l = self.method.after_step(&mut self.learner, control);
                 self.losses.add(l);
                 prev_expert = control.expert_acts;
-                progress(&Progress {
+                let go_on = progress(&Progress {
                     expert_involved_steps: self.acc.expert_involved_steps,
                     budget: self.cfg.budget,
                     total_steps: self.acc.total_steps,
                     last_eval: self.rows.last().map(|r| EvalResult { episodes: self.cfg.eval_episodes, success_rate: r.success_rate, mean_return: r.mean_return, mean_length: r.mean_length, mean_cost: 0.0 }),
                 });
+                if !go_on {
+                    return Err(TrainError::Interrupted);
+                }
                 if step.done() {
                     break;
                 }
@@ -583,7 +588,7 @@ fn write_metrics(dir: &Path, rows: &[MetricsRow]) -> Result<(), TrainError> {
 }
 
 /// Starts a new run in `dir`, which must not exist or be empty.
-pub fn start(cfg: TrainConfig, dir: &Path, progress: &mut dyn FnMut(&Progress)) -> Result<Summary, TrainError> {
+pub fn start(cfg: TrainConfig, dir: &Path, progress: &mut dyn FnMut(&Progress) -> bool) -> Result<Summary, TrainError> {
     if dir.exists() {
         let empty = std::fs::read_dir(dir).map_err(|source| TrainError::Io { what: "cannot read run directory", path: dir.into(), source })?.next().is_none();
         if !empty {
@@ -613,7 +618,7 @@ pub fn load_config(dir: &Path) -> Result<TrainConfig, TrainError> {
 
 /// Continues the run in `dir` from its last saved state (or from the start if none was saved).
 /// A finished run is reported as it is.
-pub fn resume(dir: &Path, progress: &mut dyn FnMut(&Progress)) -> Result<Summary, TrainError> {
+pub fn resume(dir: &Path, progress: &mut dyn FnMut(&Progress) -> bool) -> Result<Summary, TrainError> {
     let cfg = load_config(dir)?;
     let mut run = Run::new(cfg)?;
     state::load(&mut run, dir)?;
@@ -634,8 +639,96 @@ pub fn evaluate_checkpoint(cfg: TrainConfig, path: &Path, episodes: u64, seed_st
     let mut env = aim_envs::make_with(&cfg.env, &cfg.make_options())?;
     let spaces = Spaces::new(&env.observation_space(), &env.action_space())?;
     let cfg = cfg.resolve(&spaces)?;
-    let mut policy = Policy::new(&spaces, cfg.lr, 0);
+    let mut policy = Policy::new(&spaces, cfg.lr as f32, 0);
     policy.load(path)?;
     let r = evaluate(&mut *env, &policy, &spaces, episodes, seed_start.unwrap_or(cfg.eval_seed_start))?;
     Ok((r, cfg))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn tiny(method: &str, seed: u64) -> TrainConfig {
+        let mut c = TrainConfig::new("MiniGrid-MultiRoom-N2-S4-v0", method);
+        c.seed = seed;
+        c.budget = 120;
+        c.eval_every = 40;
+        c.eval_episodes = 3;
+        c.batch_size = Some(16);
+        c.grad_steps = Some(2);
+        c.max_total_steps = Some(600);
+        c
+    }
+
+    fn without_wall(mut rows: Vec<MetricsRow>) -> Vec<MetricsRow> {
+        rows.iter_mut().for_each(|r| r.wall_s = 0.0);
+        rows
+    }
+
+    #[test]
+    fn same_config_and_seed_give_the_same_run() {
+        for method in METHODS {
+            let a = tempfile::tempdir().unwrap();
+            let b = tempfile::tempdir().unwrap();
+            let sa = start(tiny(method, 3), &a.path().join("r"), &mut |_| true).unwrap();
+            let sb = start(tiny(method, 3), &b.path().join("r"), &mut |_| true).unwrap();
+            assert_eq!(Summary { wall_s: 0.0, ..sa.clone() }, Summary { wall_s: 0.0, ..sb }, "{method}");
+            let ma = std::fs::read_to_string(a.path().join("r/metrics.csv")).unwrap();
+            let mb = std::fs::read_to_string(b.path().join("r/metrics.csv")).unwrap();
+            let strip = |s: &str| s.lines().map(|l| l.rsplit_once(',').unwrap().0.to_string()).collect::<Vec<_>>();
+            assert_eq!(strip(&ma), strip(&mb), "{method}");
+            // The run ends when the budget is spent or at the total-step cap.
+            assert!(sa.expert_involved_steps == 120 || sa.total_steps == 600, "{method}: {sa:?}");
+        }
+    }
+
+    #[test]
+    fn an_interrupted_run_resumes_to_the_same_result() {
+        for method in ["aim", "hg-dagger"] {
+            let whole = tempfile::tempdir().unwrap();
+            let full = start(tiny(method, 1), &whole.path().join("r"), &mut |_| true).unwrap();
+            let cut = tempfile::tempdir().unwrap();
+            let dir = cut.path().join("r");
+            let err = start(tiny(method, 1), &dir, &mut |p| p.total_steps < 70).unwrap_err();
+            assert!(matches!(err, TrainError::Interrupted));
+            assert!(!dir.join("summary.json").exists());
+            let resumed = resume(&dir, &mut |_| true).unwrap();
+            assert_eq!(Summary { wall_s: 0.0, ..resumed }, Summary { wall_s: 0.0, ..full }, "{method}");
+            let a: Vec<MetricsRow> = without_wall(read_rows(&whole.path().join("r")));
+            let b: Vec<MetricsRow> = without_wall(read_rows(&dir));
+            assert_eq!(a, b, "{method}");
+        }
+    }
+
+    fn read_rows(dir: &Path) -> Vec<MetricsRow> {
+        // The rows as the state keeps them: the same numbers metrics.csv prints.
+        let cfg = load_config(dir).unwrap();
+        let mut run = Run::new(cfg).unwrap();
+        state::load(&mut run, dir).unwrap();
+        run.rows
+    }
+
+    #[test]
+    fn a_non_empty_directory_is_never_overwritten() {
+        let d = tempfile::tempdir().unwrap();
+        std::fs::write(d.path().join("keep.txt"), "x").unwrap();
+        let err = start(tiny("bc", 0), d.path(), &mut |_| true).unwrap_err().to_string();
+        assert!(err.contains("refusing to overwrite"), "{err}");
+        assert_eq!(std::fs::read_to_string(d.path().join("keep.txt")).unwrap(), "x");
+        let err = resume(d.path(), &mut |_| true).unwrap_err().to_string();
+        assert!(err.contains("not a run directory"), "{err}");
+    }
+
+    #[test]
+    fn bad_values_are_named() {
+        let mut c = tiny("bc", 0);
+        c.budget = 0;
+        assert!(Run::new(c).err().unwrap().to_string().contains("`budget`"));
+        let c = tiny("dagger", 0);
+        let e = Run::new(c).err().unwrap().to_string();
+        assert!(e.contains("unknown method `dagger`") && e.contains("hg-dagger"), "{e}");
+        let e = toml::from_str::<TrainConfig>("env = \"x\"\nmethod = \"bc\"\nbugdet = 3\n").unwrap_err().to_string();
+        assert!(e.contains("bugdet"), "{e}");
+    }
 }

@@ -11,6 +11,35 @@ pub enum Command {
     /// Step an environment with random actions on one thread (resetting at episode ends) and
     /// report steps/s and resets/s.
     Env(EnvArgs),
+    /// Time the networks' training steps and batch-1 action selection against their targets.
+    Nn(NnArgs),
+}
+
+#[derive(Debug, clap::Args)]
+pub struct NnArgs {
+    /// Fewer repetitions (a rougher figure, in seconds rather than tens of seconds).
+    #[arg(long)]
+    quick: bool,
+    /// Threads of the network kernels (default: all cores).
+    #[arg(long)]
+    threads: Option<usize>,
+    /// Print one JSON object instead of a table.
+    #[arg(long)]
+    json: bool,
+}
+
+fn run_nn(args: NnArgs) -> anyhow::Result<ExitCode> {
+    let threads = aim_learn::init_threads(args.threads);
+    let rows = aim_learn::bench::nn(args.quick);
+    if args.json {
+        crate::output::print_json(&serde_json::json!({ "threads": threads, "rows": rows }))?;
+    } else {
+        println!("{threads} threads");
+        for r in &rows {
+            println!("{:<12} {:<7} batch {:<5} {:>10.1} us   target {:>8.1} us   {}", r.name, r.engine, r.batch, r.median_s * 1e6, r.target_s * 1e6, if r.median_s <= r.target_s { "ok" } else { "MISSED" });
+        }
+    }
+    Ok(ExitCode::SUCCESS)
 }
 
 #[derive(Debug, clap::Args)]
@@ -59,7 +88,10 @@ fn random_action(space: &Space, seed: u64, t: u64) -> Action {
 }
 
 pub fn run(cmd: Command) -> anyhow::Result<ExitCode> {
-    let Command::Env(args) = cmd;
+    let args = match cmd {
+        Command::Env(args) => args,
+        Command::Nn(args) => return run_nn(args),
+    };
     let mut env = super::make_env(&args.env)?;
     let space = env.action_space();
     env.reset(Some(args.seed));

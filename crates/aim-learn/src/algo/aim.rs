@@ -17,11 +17,13 @@
 //! 3. Loop: if Q^I(s, a_r) > beta (the gate I^r of Eq. 7) the expert takes over and keeps
 //!    control until ||a_r - a_h||^2 <= eps (for discrete actions: until a_r = a_h); each takeover
 //!    step, including the one on which they agree, goes to B_h and is followed by BC on B_h.
-//!    Each agent step goes to B_r and is followed by training Q^I on J and updating beta.
+//!    Each agent step goes to B_r and is followed by training Q^I on J. beta is updated after
+//!    each demonstration (takeover) and at the end of each episode.
 //!
 //! Decisions where the paper is silent (`spec/algorithms.md`): for continuous actions the
 //! max over a' in J_TD is taken at a' = mu_r(s'); terminal next states do not bootstrap; beta is
-//! computed over all of B_r, or a uniform sample of `beta_sample` states when B_r is larger; the
+//! computed over all of B_r, or a uniform sample of `beta_sample` states when B_r is larger; TD
+//! targets are clipped to [-1, 1], the range of the proxy value; the
 //! initial Q^I is trained for `q_init_steps` gradient steps (default: `grad_steps` per warm-up
 //! step).
 //!
@@ -48,9 +50,9 @@ pub struct AimConfig {
     /// delta: beta is the (1 - delta) quantile of Q^I(s, a_r) over B_r (paper: 0.05).
     pub delta: f64,
     /// gamma of J_TD (paper: 0.99).
-    pub gamma: f32,
+    pub gamma: f64,
     /// Polyak coefficient of the target network (0.005).
-    pub tau: f32,
+    pub tau: f64,
     /// Include J_TD in J (the paper does; the authors' code did not).
     pub td: bool,
     /// Recompute eps (Eq. 8) after every takeover instead of once after warm-up.
@@ -59,8 +61,6 @@ pub struct AimConfig {
     pub beta_sample: usize,
     /// Gradient steps of the initial Q^I training; None: grad_steps per warm-up step.
     pub q_init_steps: Option<u64>,
-    /// The simulated human's eps in f(a_r, a_h) during warm-up, for continuous actions.
-    pub expert_eps: f32,
 }
 
 impl Default for AimConfig {
@@ -75,7 +75,6 @@ impl Default for AimConfig {
             recompute_eps: false,
             beta_sample: 1024,
             q_init_steps: None,
-            expert_eps: 0.1,
         }
     }
 }
@@ -91,6 +90,8 @@ enum Phase {
 
 pub struct Aim {
     pub cfg: AimConfig,
+    /// The simulated human's eps in f(a_r, a_h) during the warm-up (continuous actions).
+    pub expert_eps: f32,
     /// Q^I and its target network.
     pub proxy_q: QNet,
     pub target_q: QNet,
@@ -103,9 +104,9 @@ pub struct Aim {
 }
 
 impl Aim {
-    pub fn new(cfg: AimConfig, proxy_q: QNet) -> Self {
+    pub fn new(cfg: AimConfig, expert_eps: f32, proxy_q: QNet) -> Self {
         let target_q = proxy_q.clone();
-        Self { cfg, proxy_q, target_q, phase: Phase::WarmUp { trajectories: 0, steps: 0 }, beta: f64::INFINITY, eps: 0.0, last_q: None }
+        Self { cfg, expert_eps, proxy_q, target_q, phase: Phase::WarmUp { trajectories: 0, steps: 0 }, beta: f64::INFINITY, eps: 0.0, last_q: None }
     }
 
     fn warm_up_done(&self) -> bool {
@@ -165,14 +166,17 @@ impl Aim {
             let next_max = self.target_q.max_q(&td.next_obs, &l.policy);
             for i in 0..td.len() {
                 let bootstrap = if td.terminated[i] { 0.0 } else { next_max[i] };
-                targets.push(self.cfg.gamma * bootstrap);
+                // The proxy value lives in [-1, 1] (its labels are -1 and +1 and J_TD has no
+                // reward), so the bootstrap target is projected onto it; without this the max
+                // over unlabelled actions feeds back and Q^I diverges (measured: beta 1e6).
+                targets.push((self.cfg.gamma as f32 * bootstrap).clamp(-1.0, 1.0));
                 weights.push(w);
             }
             obs.extend_from_slice(&td.obs);
             actions.extend_from_slice(&td.actions);
         }
         let loss = self.proxy_q.regression_step(&obs, &actions, &targets, &weights);
-        self.target_q.soft_update(&self.proxy_q, self.cfg.tau);
+        self.target_q.soft_update(&self.proxy_q, self.cfg.tau as f32);
         loss
     }
 
@@ -213,7 +217,7 @@ impl Method for Aim {
         let discrete = l.spaces.discrete();
         match self.phase {
             // Alg. 1 during the warm-up: the expert watches and takes over when f(a_r, a_h) = 1.
-            Phase::WarmUp { .. } => Control { expert_acts: action_differs(a_r, a_h, self.cfg.expert_eps, discrete), expert_involved: true },
+            Phase::WarmUp { .. } => Control { expert_acts: action_differs(a_r, a_h, self.expert_eps, discrete), expert_involved: true },
             Phase::RobotGated { takeover } => {
                 let q = self.proxy_q.q(s, a_r)[0] as f64;
                 self.last_q = Some(q);
@@ -243,19 +247,22 @@ impl Method for Aim {
             Phase::RobotGated { takeover } => {
                 if control.expert_acts {
                     // Alg. 2: "Train pi_r on B_h with the loss function Eq. 9".
-                    let ended = !*takeover;
+                    let demonstration_ended = !*takeover;
                     let policy = l.train_policy();
-                    if ended && self.cfg.recompute_eps {
-                        self.eps = switch_to_agent_threshold(l);
+                    if demonstration_ended {
+                        // "After each human demonstration, AIM updates beta" (Sec. 4.3).
+                        self.beta = self.switch_to_human_threshold(l);
+                        if self.cfg.recompute_eps {
+                            self.eps = switch_to_agent_threshold(l);
+                        }
                     }
                     Losses { policy, proxy_q: None }
                 } else {
-                    // Alg. 2: "Train Q^I with J", then "Update beta by Eq. 6".
+                    // Alg. 2: "Train Q^I with the loss function J".
                     let mut total = 0.0;
                     for _ in 0..l.grad_steps {
                         total += self.proxy_q_step(l);
                     }
-                    self.beta = self.switch_to_human_threshold(l);
                     Losses { policy: None, proxy_q: Some(total / l.grad_steps as f32) }
                 }
             }
@@ -273,9 +280,15 @@ impl Method for Aim {
             }
             Phase::RobotGated { takeover } => {
                 *takeover = false;
+                // beta kept current as Q^I trains on agent steps: also at every episode end.
+                self.beta = self.switch_to_human_threshold(l);
                 Losses::default()
             }
         }
+    }
+
+    fn in_warm_up(&self) -> bool {
+        matches!(self.phase, Phase::WarmUp { .. })
     }
 
     fn gate_values(&self) -> GateValues {

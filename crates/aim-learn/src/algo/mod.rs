@@ -83,6 +83,11 @@ pub trait Method: Send {
         GateValues::default()
     }
 
+    /// Still in a human-gated warm-up (AIM's first trajectories).
+    fn in_warm_up(&self) -> bool {
+        false
+    }
+
     /// The method's own state for resuming (networks are saved by [`Method::save_nets`]).
     fn state(&self) -> serde_json::Value {
         serde_json::Value::Null

@@ -1,0 +1,228 @@
+//! `aim train`: one interactive training run; `aim eval`: re-evaluate a run's checkpoint.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use aim_learn::train::{self, Progress, Summary, TrainConfig};
+use anyhow::Context;
+use indicatif::{ProgressBar, ProgressStyle};
+
+/// Train an agent with an expert in the loop (a TOML config with --config; flags override it).
+#[derive(Debug, clap::Args)]
+pub struct TrainArgs {
+    /// Environment id (see `aim envs`).
+    #[arg(long)]
+    env: Option<String>,
+    /// Method: aim, bc or hg-dagger.
+    #[arg(long)]
+    method: Option<String>,
+    /// Seed of the run.
+    #[arg(long, allow_negative_numbers = true)]
+    seed: Option<u64>,
+    /// Expert-involved steps the run may use.
+    #[arg(long, allow_negative_numbers = true)]
+    budget: Option<u64>,
+    /// Run directory (must not exist or be empty).
+    #[arg(long, conflicts_with = "resume")]
+    out: Option<PathBuf>,
+    /// A TOML configuration (keys of `config.toml` in a run directory).
+    #[arg(long, conflicts_with = "resume")]
+    config: Option<PathBuf>,
+    /// Continue the run in this directory from its last saved state.
+    #[arg(long)]
+    resume: Option<PathBuf>,
+    /// AIM without the TD loss (the authors' code).
+    #[arg(long)]
+    no_td: bool,
+    /// AIM: warm up for this many expert-involved steps instead of trajectories.
+    #[arg(long)]
+    warmup_steps: Option<u64>,
+    /// AIM: trajectories of human-gated warm-up.
+    #[arg(long)]
+    warmup_trajectories: Option<u64>,
+    /// AIM: delta, beta is the (1 - delta) quantile.
+    #[arg(long)]
+    delta: Option<f64>,
+    /// AIM: recompute eps after every takeover.
+    #[arg(long)]
+    recompute_eps: bool,
+    /// Gradient steps per iteration.
+    #[arg(long)]
+    grad_steps: Option<usize>,
+    /// Minibatch size.
+    #[arg(long)]
+    batch_size: Option<usize>,
+    /// Evaluate every this many expert-involved steps.
+    #[arg(long)]
+    eval_every: Option<u64>,
+    /// Episodes of each evaluation.
+    #[arg(long)]
+    eval_episodes: Option<u64>,
+    /// MiniGrid action set: paper or full.
+    #[arg(long)]
+    actions: Option<String>,
+    /// Stack this many observations.
+    #[arg(long)]
+    frame_stack: Option<usize>,
+    /// Print the summary as one JSON object.
+    #[arg(long)]
+    json: bool,
+}
+
+fn config_from(args: &TrainArgs) -> anyhow::Result<TrainConfig> {
+    let mut cfg = match &args.config {
+        Some(path) => {
+            let text = std::fs::read_to_string(path).with_context(|| format!("cannot read config `{}`", path.display()))?;
+            // The config may omit env and method when the flags give them.
+            let mut table: toml::Table = toml::from_str(&text).with_context(|| format!("config `{}` is not valid TOML", path.display()))?;
+            if let Some(env) = &args.env {
+                table.insert("env".into(), env.clone().into());
+            }
+            if let Some(m) = &args.method {
+                table.insert("method".into(), m.clone().into());
+            }
+            toml::Value::Table(table).try_into::<TrainConfig>().with_context(|| format!("config `{}`", path.display()))?
+        }
+        None => {
+            let env = args.env.as_deref().context("--env is required (or a --config that names `env`)")?;
+            let method = args.method.as_deref().context("--method is required (aim, bc or hg-dagger)")?;
+            TrainConfig::new(env, method)
+        }
+    };
+    if let Some(v) = args.seed {
+        cfg.seed = v;
+    }
+    if let Some(v) = args.budget {
+        cfg.budget = v;
+    }
+    if args.no_td {
+        cfg.aim.td = false;
+    }
+    if let Some(v) = args.warmup_steps {
+        cfg.aim.warmup_steps = Some(v);
+    }
+    if let Some(v) = args.warmup_trajectories {
+        cfg.aim.warmup_trajectories = v;
+    }
+    if let Some(v) = args.delta {
+        cfg.aim.delta = v;
+    }
+    if args.recompute_eps {
+        cfg.aim.recompute_eps = true;
+    }
+    if let Some(v) = args.grad_steps {
+        cfg.grad_steps = Some(v);
+    }
+    if let Some(v) = args.batch_size {
+        cfg.batch_size = Some(v);
+    }
+    if let Some(v) = args.eval_every {
+        cfg.eval_every = v;
+    }
+    if let Some(v) = args.eval_episodes {
+        cfg.eval_episodes = v;
+    }
+    if let Some(v) = &args.actions {
+        cfg.actions = match v.as_str() {
+            "paper" => aim_envs::registry::ActionSet::Paper,
+            "full" => aim_envs::registry::ActionSet::Full,
+            other => anyhow::bail!("--actions `{other}`: expected `paper` or `full`"),
+        };
+    }
+    if let Some(v) = args.frame_stack {
+        cfg.frame_stack = v;
+    }
+    Ok(cfg)
+}
+
+fn progress_bar(budget: u64) -> ProgressBar {
+    let bar = ProgressBar::new(budget);
+    bar.set_style(
+        ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} expert-involved steps  {msg}")
+            .expect("template")
+            .progress_chars("=> "),
+    );
+    bar
+}
+
+fn report(summary: &Summary, json: bool, dir: &std::path::Path) -> anyhow::Result<()> {
+    if json {
+        crate::output::print_json(summary)?;
+    } else {
+        println!("{} on {} (seed {}): {}", summary.method, summary.env, summary.seed, dir.display());
+        println!("expert-involved steps  {}", summary.expert_involved_steps);
+        println!("expert data            {} (intervention rate {:.3})", summary.expert_data, summary.intervention_rate);
+        println!("total steps            {}", summary.total_steps);
+        println!("best  success {:.3}  return {:.4}  (at {} expert-involved steps)", summary.best.success_rate, summary.best.mean_return, summary.best.expert_involved_steps);
+        println!("last  success {:.3}  return {:.4}", summary.last.success_rate, summary.last.mean_return);
+        println!("wall time              {:.1} s", summary.wall_s);
+    }
+    Ok(())
+}
+
+pub fn run_train(args: TrainArgs) -> anyhow::Result<ExitCode> {
+    aim_learn::init_threads(Some(1));
+    let mut bar: Option<ProgressBar> = None;
+    let mut on_progress = |p: &Progress| {
+        let b = bar.get_or_insert_with(|| progress_bar(p.budget));
+        if p.total_steps % 16 == 0 || p.expert_involved_steps == p.budget {
+            b.set_position(p.expert_involved_steps);
+            let eval = p.last_eval.map(|e| format!("  eval success {:.2}", e.success_rate)).unwrap_or_default();
+            b.set_message(format!("{} total steps{eval}", p.total_steps));
+        }
+        true
+    };
+    let (summary, dir) = if let Some(dir) = &args.resume {
+        let s = train::resume(dir, &mut on_progress).with_context(|| format!("cannot resume `{}`", dir.display()))?;
+        (s, dir.clone())
+    } else {
+        let cfg = config_from(&args)?;
+        let dir = args.out.clone().context("--out DIR is required for a new run (or --resume DIR)")?;
+        (train::start(cfg, &dir, &mut on_progress)?, dir)
+    };
+    if let Some(b) = bar {
+        b.finish_and_clear();
+    }
+    report(&summary, args.json, &dir)?;
+    Ok(ExitCode::SUCCESS)
+}
+
+/// Evaluate a run's checkpoint again, alone and deterministic, on held-out seeds.
+#[derive(Debug, clap::Args)]
+pub struct EvalArgs {
+    /// The run directory.
+    #[arg(long)]
+    run: PathBuf,
+    /// Which checkpoint: best or last.
+    #[arg(long, default_value = "best", value_parser = ["best", "last"])]
+    checkpoint: String,
+    /// Episodes.
+    #[arg(long, default_value_t = 50, value_parser = clap::value_parser!(u64).range(1..))]
+    episodes: u64,
+    /// First seed (default: the run's evaluation seeds).
+    #[arg(long, allow_negative_numbers = true)]
+    seed: Option<u64>,
+    /// Print one JSON object.
+    #[arg(long)]
+    json: bool,
+}
+
+pub fn run_eval(args: EvalArgs) -> anyhow::Result<ExitCode> {
+    aim_learn::init_threads(Some(1));
+    let cfg = train::load_config(&args.run)?;
+    let path = args.run.join(format!("{}.safetensors", args.checkpoint));
+    let (r, cfg) = aim_learn::train::evaluate_checkpoint(cfg, &path, args.episodes, args.seed)
+        .with_context(|| format!("cannot evaluate `{}`", path.display()))?;
+    if args.json {
+        crate::output::print_json(&serde_json::json!({
+            "run": args.run, "checkpoint": args.checkpoint, "env": cfg.env, "method": cfg.method,
+            "episodes": r.episodes, "success_rate": r.success_rate, "mean_return": r.mean_return, "mean_length": r.mean_length,
+        }))?;
+    } else {
+        println!("{} checkpoint of {} ({} on {}), {} episodes", args.checkpoint, args.run.display(), cfg.method, cfg.env, r.episodes);
+        println!("success rate  {:.3}", r.success_rate);
+        println!("mean return   {:.4}", r.mean_return);
+        println!("mean length   {:.2}", r.mean_length);
+    }
+    Ok(ExitCode::SUCCESS)
+}
