@@ -176,6 +176,15 @@ impl Policy {
     }
 }
 
+/// A regression label of [`QNet::fit`]: Q(s_row, action) towards `target` with `weight`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct QLabel {
+    pub row: usize,
+    pub action: Vec<f32>,
+    pub target: f32,
+    pub weight: f32,
+}
+
 /// A Q-function over (s, a): one output per action on the CNN, concat(s, a) -> 1 on the MLP.
 #[derive(Clone)]
 pub enum QNet {
@@ -217,6 +226,41 @@ impl QNet {
                 net.forward(obs).chunks_exact(n).map(|row| row.iter().copied().fold(f32::NEG_INFINITY, f32::max)).collect()
             }
             QNet::Mlp(net) => net.forward(obs, &policy.act_batch(obs)),
+        }
+    }
+
+    /// One Adam step on `sum_l w_l (Q(s_{row_l}, a_l) - y_l)^2` over labels on the rows of
+    /// `obs`. On the CNN all labels of a row share one forward pass (labels on the same
+    /// (row, action) are merged into their weighted mean: the same gradient). Returns the loss.
+    pub fn fit(&mut self, obs: &[f32], labels: &[QLabel]) -> f32 {
+        match self {
+            QNet::Grid(net) => {
+                let n = net.config().n_outputs;
+                let rows = obs.len() / (net.config().channels * nets::GRID * nets::GRID);
+                let mut targets = vec![0.0f32; rows * n];
+                let mut weights = vec![0.0f32; rows * n];
+                for l in labels {
+                    let k = l.row * n + l.action[0] as usize;
+                    let w = weights[k] + l.weight;
+                    if w > 0.0 {
+                        targets[k] = (targets[k] * weights[k] + l.target * l.weight) / w;
+                    }
+                    weights[k] = w;
+                }
+                net.masked_regression_step(obs, &targets, &weights)
+            }
+            QNet::Mlp(net) => {
+                let d = net.config().obs_dim;
+                let mut o = Vec::with_capacity(labels.len() * d);
+                let mut a = Vec::new();
+                for l in labels {
+                    o.extend_from_slice(&obs[l.row * d..(l.row + 1) * d]);
+                    a.extend_from_slice(&l.action);
+                }
+                let t: Vec<f32> = labels.iter().map(|l| l.target).collect();
+                let w: Vec<f32> = labels.iter().map(|l| l.weight).collect();
+                net.q_regression_step(&o, &a, &t, &w)
+            }
         }
     }
 

@@ -3,8 +3,9 @@
 //! Each step: the agent proposes a_r = mu_r(s); the expert is asked for a_h (always: the gate and
 //! the analyses need it); the method's gate decides who acts; the executed step goes to B_h
 //! (expert) or B_r (agent); the method trains. The run stops when the expert-involved steps reach
-//! the budget. The agent is evaluated alone on held-out seeds every `eval_every` expert-involved
-//! steps (and at 0 and at the end).
+//! the budget, or after `max_total_steps` environment steps (default 5 x budget). The agent is
+//! evaluated alone on held-out seeds every `eval_every` expert-involved steps (and at 0 and at
+//! the end).
 //!
 //! A run directory holds:
 //! - `config.toml`: the resolved configuration (every default filled in);
@@ -80,7 +81,9 @@ pub struct TrainConfig {
     /// First seed of the held-out evaluation episodes.
     #[serde(default)]
     pub eval_seed_start: u64,
-    /// Safety stop: at most this many environment steps (default 50 x budget).
+    /// The run also ends after this many environment steps (default 5 x budget). The paper caps
+    /// the expert-involved steps at 2,000, yet its robot-gated runs stop well before spending
+    /// them (MiniGrid AIM: 0.4K expert data, 4.4K total steps): a total-step horizon is implied.
     #[serde(default)]
     pub max_total_steps: Option<u64>,
     /// The simulated human's eps in f(a_r, a_h) for continuous actions (discrete: unused).
@@ -104,7 +107,7 @@ fn default_lr() -> f64 {
     1e-4
 }
 fn default_eval_every() -> u64 {
-    200
+    100
 }
 fn default_eval_episodes() -> u64 {
     50
@@ -124,7 +127,7 @@ impl TrainConfig {
         let grid = spaces.grid_channels.is_some();
         self.batch_size.get_or_insert(if grid { 200 } else { 1024 });
         self.grad_steps.get_or_insert(if grid { 32 } else { 1 });
-        self.max_total_steps.get_or_insert(self.budget.saturating_mul(50));
+        self.max_total_steps.get_or_insert(self.budget.saturating_mul(5));
         self.validate()?;
         Ok(self)
     }

@@ -64,6 +64,9 @@ pub struct TrainArgs {
     /// Stack this many observations.
     #[arg(long)]
     frame_stack: Option<usize>,
+    /// Threads of the network kernels (default: all cores).
+    #[arg(long)]
+    threads: Option<usize>,
     /// Print the summary as one JSON object.
     #[arg(long)]
     json: bool,
@@ -161,7 +164,8 @@ fn report(summary: &Summary, json: bool, dir: &std::path::Path) -> anyhow::Resul
 }
 
 pub fn run_train(args: TrainArgs) -> anyhow::Result<ExitCode> {
-    aim_learn::init_threads(Some(1));
+    // Results do not depend on the thread count (the native kernels are deterministic).
+    aim_learn::init_threads(args.threads);
     let mut bar: Option<ProgressBar> = None;
     let mut on_progress = |p: &Progress| {
         let b = bar.get_or_insert_with(|| progress_bar(p.budget));

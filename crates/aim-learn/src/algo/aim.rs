@@ -35,7 +35,7 @@
 //! 4. MiniGrid: delta 0.1 (`delta`), seven actions and four stacked frames (env options).
 
 use super::{GateValues, Learner, Losses, Method};
-use crate::agent::QNet;
+use crate::agent::{QLabel, QNet};
 use crate::buffer::{sample_indices, sample_union};
 use crate::gate::{action_differs, action_distance, quantile, Control};
 
@@ -143,39 +143,29 @@ impl Aim {
             return 0.0;
         }
         let b = l.batch_size;
+        let ad = l.spaces.act_dim;
         let discrete = l.spaces.discrete();
+        let w = 1.0 / b as f32;
         let human = l.human.sample(b, &mut l.rng);
         // a_r recomputed from the current policy (easy to miss: not the stored proposal).
         let a_r = l.policy.act_batch(&human.obs);
-        let ad = l.spaces.act_dim;
-        let w = 1.0 / b as f32;
-        let mut obs = human.obs.clone();
-        let mut actions = human.actions.clone();
-        let mut targets = vec![-1.0; b];
-        let mut weights = vec![w; b];
-        // Second term: label +1 where the agent's action differs from the expert's (mask f).
-        obs.extend_from_slice(&human.obs);
-        actions.extend_from_slice(&a_r);
+        let mut labels = Vec::with_capacity(3 * b);
         for i in 0..b {
-            let f = action_differs(&a_r[i * ad..(i + 1) * ad], &human.actions[i * ad..(i + 1) * ad], self.eps as f32, discrete);
-            targets.push(1.0);
-            weights.push(if f { w } else { 0.0 });
+            let a_h = &human.actions[i * ad..(i + 1) * ad];
+            let a_ri = &a_r[i * ad..(i + 1) * ad];
+            labels.extend(aim_labels(i, a_h, a_ri, self.eps as f32, discrete, w));
         }
+        let mut obs = human.obs;
         if self.cfg.td {
             let td = sample_union(&l.human, &l.novice, b, &mut l.rng);
             let next_max = self.target_q.max_q(&td.next_obs, &l.policy);
             for i in 0..td.len() {
-                let bootstrap = if td.terminated[i] { 0.0 } else { next_max[i] };
-                // The proxy value lives in [-1, 1] (its labels are -1 and +1 and J_TD has no
-                // reward), so the bootstrap target is projected onto it; without this the max
-                // over unlabelled actions feeds back and Q^I diverges (measured: beta 1e6).
-                targets.push((self.cfg.gamma as f32 * bootstrap).clamp(-1.0, 1.0));
-                weights.push(w);
+                let target = td_target(self.cfg.gamma as f32, td.terminated[i], next_max[i]);
+                labels.push(QLabel { row: b + i, action: td.actions[i * ad..(i + 1) * ad].to_vec(), target, weight: w });
             }
             obs.extend_from_slice(&td.obs);
-            actions.extend_from_slice(&td.actions);
         }
-        let loss = self.proxy_q.regression_step(&obs, &actions, &targets, &weights);
+        let loss = self.proxy_q.fit(&obs, &labels);
         self.target_q.soft_update(&self.proxy_q, self.cfg.tau as f32);
         loss
     }
@@ -191,6 +181,25 @@ impl Aim {
         let q = self.proxy_q.q(&s, &l.policy.act_batch(&s));
         quantile(&q, 1.0 - self.cfg.delta).map(f64::from).unwrap_or(f64::INFINITY)
     }
+}
+
+/// The J_AIM labels of one B_h sample (Eq. 3): Q(s, a_h) -> -1, and Q(s, a_r) -> +1 where the
+/// agent's action differs from the expert's (the mask f(a_r, a_h)); each with weight `w`.
+fn aim_labels(row: usize, a_h: &[f32], a_r: &[f32], eps: f32, discrete: bool, w: f32) -> Vec<QLabel> {
+    let mut out = vec![QLabel { row, action: a_h.to_vec(), target: -1.0, weight: w }];
+    if action_differs(a_r, a_h, eps, discrete) {
+        out.push(QLabel { row, action: a_r.to_vec(), target: 1.0, weight: w });
+    }
+    out
+}
+
+/// The reward-free TD target of Eq. 4: gamma * max_a' Q_target(s', a'), 0 past a terminal state.
+/// The proxy value lives in [-1, 1] (its labels are -1 and +1 and J_TD has no reward), so the
+/// target is projected onto that range; without it the max over unlabelled actions feeds back
+/// and Q^I diverges (measured before the clip: beta 1e6 after 10K steps).
+fn td_target(gamma: f32, terminated: bool, next_max: f32) -> f32 {
+    let bootstrap = if terminated { 0.0 } else { next_max };
+    (gamma * bootstrap).clamp(-1.0, 1.0)
 }
 
 /// eps (Eq. 8, label `eqswtorobot`) = E_{(s, a_h) in B_h}[||pi_r(s) - a_h||^2] (for discrete
@@ -316,5 +325,93 @@ impl Method for Aim {
 
     fn nets_mut(&mut self) -> Vec<(&'static str, &mut QNet)> {
         vec![("proxy_q", &mut self.proxy_q), ("target_q", &mut self.target_q)]
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::agent::{Policy, Spaces};
+    use crate::buffer::{Buffer, Transition};
+    use aim_envs::rng::Pcg64;
+
+    #[test]
+    fn j_aim_labels_follow_the_mask() {
+        // Agreement: only Q(s, a_h) -> -1, so J_AIM is 0 when Q(s, a_h) = -1.
+        let l = aim_labels(3, &[2.0], &[2.0], 0.0, true, 0.5);
+        assert_eq!(l, vec![QLabel { row: 3, action: vec![2.0], target: -1.0, weight: 0.5 }]);
+        // Disagreement: also Q(s, a_r) -> +1.
+        let l = aim_labels(0, &[2.0], &[1.0], 0.0, true, 0.5);
+        assert_eq!(l.len(), 2);
+        assert_eq!((l[1].action.clone(), l[1].target), (vec![1.0], 1.0));
+        // Continuous: the mask is ||a_r - a_h||^2 > eps.
+        assert_eq!(aim_labels(0, &[0.0, 0.0], &[0.1, 0.1], 0.05, false, 1.0).len(), 1);
+        assert_eq!(aim_labels(0, &[0.0, 0.0], &[0.2, 0.1], 0.05, false, 1.0).len(), 2);
+    }
+
+    #[test]
+    fn td_targets_are_discounted_masked_and_bounded() {
+        assert!((td_target(0.99, false, 0.5) - 0.495).abs() < 1e-7);
+        assert_eq!(td_target(0.99, true, 0.5), 0.0);
+        assert_eq!(td_target(0.99, false, 7.0), 1.0);
+        assert_eq!(td_target(0.99, false, -7.0), -1.0);
+    }
+
+    fn learner() -> Learner {
+        let spaces = Spaces { obs_dim: 147, grid_channels: Some(3), n_actions: Some(4), act_dim: 1 };
+        let mut human = Buffer::new(147, 1);
+        let policy = Policy::new(&spaces, 1e-4, 7);
+        let mut rng = Pcg64::from_seed(1);
+        for k in 0..20 {
+            let obs: Vec<f32> = (0..147).map(|_| rng.integers(0, 11) as f32).collect();
+            let a = (k % 4) as f32;
+            human.push(&Transition { obs: obs.clone(), action: vec![a], next_obs: obs, terminated: false, agent_action: vec![a] });
+        }
+        Learner { spaces, policy, human, novice: Buffer::new(147, 1), rng, batch_size: 8, grad_steps: 1 }
+    }
+
+    #[test]
+    fn eps_is_the_mean_squared_difference_over_b_h() {
+        let l = learner();
+        let a_r = l.policy.act_batch(&l.human.obs);
+        let expected = a_r.iter().zip(&l.human.actions).filter(|(r, h)| r != h).count() as f64 / 20.0;
+        assert_eq!(switch_to_agent_threshold(&l), expected);
+    }
+
+    #[test]
+    fn beta_is_the_upper_quantile_of_q_over_b_r() {
+        let mut l = learner();
+        for i in 0..l.human.len() {
+            let t = Transition { obs: l.human.obs[i * 147..(i + 1) * 147].to_vec(), action: vec![0.0], next_obs: vec![0.0; 147], terminated: true, agent_action: vec![0.0] };
+            l.novice.push(&t);
+        }
+        let spaces = l.spaces.clone();
+        let mut aim = Aim::new(AimConfig::default(), 0.1, QNet::new(&spaces, 1e-4, 3));
+        let q = aim.proxy_q.q(&l.novice.obs, &l.policy.act_batch(&l.novice.obs));
+        let beta = aim.switch_to_human_threshold(&mut l);
+        assert_eq!(beta, quantile(&q, 0.95).unwrap() as f64);
+        let above = q.iter().filter(|&&v| v as f64 > beta).count();
+        assert!(above <= 1, "{above} of 20 above the 95% quantile");
+    }
+
+    #[test]
+    fn a_takeover_lasts_until_the_actions_agree() {
+        let l = learner();
+        let s = &l.human.obs[..147];
+        let mut aim = Aim::new(AimConfig::default(), 0.1, QNet::new(&l.spaces, 1e-4, 3));
+        // Warm-up: human-gated, the expert acts exactly where the actions differ.
+        assert_eq!(aim.gate(&l, s, &[1.0], &[2.0], false), Control { expert_acts: true, expert_involved: true });
+        assert_eq!(aim.gate(&l, s, &[2.0], &[2.0], true), Control { expert_acts: false, expert_involved: true });
+        // Robot-gated: Q above beta starts a takeover...
+        aim.phase = Phase::RobotGated { takeover: false };
+        aim.beta = f64::NEG_INFINITY;
+        assert!(aim.gate(&l, s, &[1.0], &[2.0], false).expert_acts);
+        // ...which continues while they differ, whatever Q says,
+        aim.beta = f64::INFINITY;
+        assert!(aim.gate(&l, s, &[3.0], &[2.0], true).expert_acts);
+        // the agreeing step is still the expert's,
+        assert_eq!(aim.gate(&l, s, &[2.0], &[2.0], true), Control { expert_acts: true, expert_involved: true });
+        // and then the agent drives again without involving the expert.
+        assert_eq!(aim.gate(&l, s, &[0.0], &[2.0], true), Control { expert_acts: false, expert_involved: false });
     }
 }

@@ -92,6 +92,11 @@ fn loss_tensor(y: Tensor<2>, loss: &Loss, dev: &Device) -> Tensor<1> {
             let w = Tensor::<2>::from_data(TensorData::new(weights.to_vec(), [batch, 1]), dev);
             ((q - t).square() * w).sum()
         }
+        Loss::MaskedSq { targets, weights } => {
+            let t = Tensor::<2>::from_data(TensorData::new(targets.to_vec(), [batch, out]), dev);
+            let w = Tensor::<2>::from_data(TensorData::new(weights.to_vec(), [batch, out]), dev);
+            ((y - t).square() * w).sum()
+        }
     }
 }
 

@@ -18,6 +18,9 @@ pub(crate) enum Loss<'a> {
     CrossEntropy { labels: &'a [usize] },
     /// `sum_i weights[i] * (y[i, index[i]] - targets[i])^2`; `index` None means output 0.
     WeightedSq { index: Option<&'a [usize]>, targets: &'a [f32], weights: &'a [f32] },
+    /// `sum_ij weights[i, j] * (y[i, j] - targets[i, j])^2`; targets and weights `[batch, out]`
+    /// (several outputs of one sample regressed in one forward pass).
+    MaskedSq { targets: &'a [f32], weights: &'a [f32] },
 }
 
 impl Loss<'_> {
@@ -44,6 +47,10 @@ impl Loss<'_> {
                     }
                     None => assert_eq!(out, 1, "output index needed when there are {out} outputs"),
                 }
+            }
+            Loss::MaskedSq { targets, weights } => {
+                assert_eq!(targets.len(), batch * out, "need batch {batch} x {out} targets");
+                assert_eq!(weights.len(), batch * out, "need batch {batch} x {out} weights");
             }
         }
     }
@@ -89,6 +96,16 @@ impl Loss<'_> {
                 let e = y[j] - targets[i];
                 dy[j] = 2.0 * weights[i] * e;
                 (weights[i] * e * e) as f64
+            }
+            Loss::MaskedSq { targets, weights } => {
+                let (t, w) = (&targets[i * out..(i + 1) * out], &weights[i * out..(i + 1) * out]);
+                let mut l = 0.0f64;
+                for j in 0..out {
+                    let e = y[j] - t[j];
+                    dy[j] = 2.0 * w[j] * e;
+                    l += (w[j] * e * e) as f64;
+                }
+                l
             }
         }
     }

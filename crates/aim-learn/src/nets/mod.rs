@@ -484,6 +484,13 @@ impl GridCnn {
         self.step(images, &Loss::WeightedSq { index: Some(actions), targets, weights })
     }
 
+    /// One Adam step on `sum_ij weights[i, j] * (Q(s_i)[j] - targets[i, j])^2` (targets and
+    /// weights `[batch, n_outputs]`): several actions of one state in one forward pass.
+    /// Returns the loss before the step.
+    pub fn masked_regression_step(&mut self, images: &[f32], targets: &[f32], weights: &[f32]) -> f32 {
+        self.step(images, &Loss::MaskedSq { targets, weights })
+    }
+
     /// Copy of the weights.
     pub fn params(&self) -> ParamSet {
         match &self.core {

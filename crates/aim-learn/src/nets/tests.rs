@@ -204,6 +204,22 @@ fn cnn_matches_burn_q_regression_stacked_frames() {
     check_cnn_against_burn(c, n, batch, loss, &x);
 }
 
+#[test]
+fn cnn_matches_burn_masked_regression() {
+    // Two outputs of some samples regressed at once, others masked (AIM's J_AIM rows).
+    let (c, n, batch) = (3, 4, 29);
+    let x = images(11, batch, c);
+    let t = uniform(12, batch * n, -1.0, 1.0);
+    let mut w = vec![0.0f32; batch * n];
+    for i in 0..batch {
+        w[i * n + i % n] = 1.0 / batch as f32;
+        if i % 3 == 0 {
+            w[i * n + (i + 1) % n] = 0.5 / batch as f32;
+        }
+    }
+    check_cnn_against_burn(c, n, batch, Loss::MaskedSq { targets: &t, weights: &w }, &x);
+}
+
 // ---------------------------------------------------------------- finite differences
 
 /// Central differences of the loss in f64-accumulated f32 arithmetic, step `h`, on a sample of

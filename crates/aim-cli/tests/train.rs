@@ -1,0 +1,122 @@
+//! End-to-end tests of `aim train` and `aim eval` on tiny budgets.
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+fn aim(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_aim")).args(args).output().expect("run aim")
+}
+
+fn text(b: &[u8]) -> String {
+    String::from_utf8_lossy(b).into_owned()
+}
+
+const TINY: &[&str] = &["--env", "MiniGrid-MultiRoom-N2-S4-v0", "--budget", "60", "--grad-steps", "2", "--batch-size", "16", "--eval-episodes", "3", "--eval-every", "20", "--threads", "1"];
+
+fn train(method: &str, dir: &Path, extra: &[&str]) -> Output {
+    let mut args = vec!["train", "--method", method, "--out", dir.to_str().unwrap(), "--json"];
+    args.extend_from_slice(TINY);
+    args.extend_from_slice(extra);
+    aim(&args)
+}
+
+#[test]
+fn train_writes_a_complete_run_and_eval_reads_it() {
+    let tmp = tempfile::tempdir().unwrap();
+    for method in ["aim", "bc", "hg-dagger"] {
+        let dir = tmp.path().join(method);
+        let o = train(method, &dir, &[]);
+        assert!(o.status.success(), "{method}: {}", text(&o.stderr));
+        let s: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+        for key in ["method", "env", "seed", "expert_involved_steps", "expert_data", "total_steps", "intervention_rate"] {
+            assert!(s.get(key).is_some(), "{method}: summary lacks {key}: {s}");
+        }
+        for key in ["success_rate", "mean_return"] {
+            assert!(s["best"][key].is_number() && s["last"][key].is_number(), "{method}: {s}");
+        }
+        assert_eq!(s["method"], method);
+        for f in ["config.toml", "metrics.csv", "summary.json", "best.safetensors", "last.safetensors", "state/state.safetensors"] {
+            assert!(dir.join(f).exists(), "{method}: no {f}");
+        }
+        let csv = std::fs::read_to_string(dir.join("metrics.csv")).unwrap();
+        assert!(csv.starts_with("expert_involved_steps,expert_data,total_steps,"), "{csv}");
+        assert!(csv.lines().count() >= 4, "{method}: {csv}");
+        let e = aim(&["eval", "--run", dir.to_str().unwrap(), "--checkpoint", "last", "--episodes", "3", "--json"]);
+        assert!(e.status.success(), "{}", text(&e.stderr));
+        let v: serde_json::Value = serde_json::from_slice(&e.stdout).unwrap();
+        assert_eq!(v["episodes"], 3);
+        // The last evaluation of training used the same seeds and episodes: same figure.
+        assert_eq!(v["success_rate"], s["last"]["success_rate"], "{method}");
+        // Resuming a finished run reports it as it is.
+        let r = aim(&["train", "--resume", dir.to_str().unwrap(), "--json"]);
+        assert!(r.status.success(), "{}", text(&r.stderr));
+        let rs: serde_json::Value = serde_json::from_slice(&r.stdout).unwrap();
+        assert_eq!(rs, s);
+    }
+}
+
+#[test]
+fn a_config_file_works_and_flags_override_it() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cfg = tmp.path().join("run.toml");
+    std::fs::write(&cfg, "env = \"MiniGrid-MultiRoom-N2-S4-v0\"\nmethod = \"bc\"\nbudget = 30\nbatch_size = 8\ngrad_steps = 1\neval_episodes = 2\n\n[aim]\ndelta = 0.1\n").unwrap();
+    let dir = tmp.path().join("run");
+    let o = aim(&["train", "--config", cfg.to_str().unwrap(), "--budget", "20", "--out", dir.to_str().unwrap(), "--json"]);
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    let s: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(s["expert_involved_steps"], 20);
+    let resolved = std::fs::read_to_string(dir.join("config.toml")).unwrap();
+    assert!(resolved.contains("budget = 20") && resolved.contains("delta = 0.1"), "{resolved}");
+}
+
+#[test]
+fn bad_input_is_refused_with_a_clear_message() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("r");
+    let cases: Vec<(Vec<&str>, &str)> = vec![
+        (vec!["train", "--env", "MiniGrid-MultiRoom-N2-S4-v0", "--method", "dagger", "--out", dir.to_str().unwrap()], "unknown method `dagger`"),
+        (vec!["train", "--env", "MiniGrid-MultiRom-N2-S4-v0", "--method", "aim", "--out", dir.to_str().unwrap()], "did you mean `MiniGrid-MultiRoom-N2-S4-v0`"),
+        (vec!["train", "--env", "MiniGrid-MultiRoom-N2-S4-v0", "--method", "aim", "--budget", "0", "--out", dir.to_str().unwrap()], "`budget`"),
+        (vec!["train", "--resume", tmp.path().to_str().unwrap()], "is not a run directory"),
+        (vec!["eval", "--run", tmp.path().to_str().unwrap()], "is not a run directory"),
+    ];
+    for (args, needle) in cases {
+        let o = aim(&args);
+        assert_eq!(o.status.code(), Some(2), "{args:?}");
+        assert!(text(&o.stderr).contains(needle), "{args:?}: {}", text(&o.stderr));
+        assert!(!dir.exists(), "{args:?} created the run directory");
+    }
+    // An unknown config key is named, with the file.
+    let cfg = tmp.path().join("bad.toml");
+    std::fs::write(&cfg, "env = \"MiniGrid-MultiRoom-N2-S4-v0\"\nmethod = \"aim\"\n[aim]\ndleta = 0.1\n").unwrap();
+    let o = aim(&["train", "--config", cfg.to_str().unwrap(), "--out", dir.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(2));
+    let e = text(&o.stderr);
+    assert!(e.contains("dleta") && e.contains("bad.toml"), "{e}");
+}
+
+#[test]
+fn an_existing_run_is_never_overwritten() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("r");
+    assert!(train("bc", &dir, &[]).status.success());
+    let before = std::fs::read(dir.join("metrics.csv")).unwrap();
+    let o = train("aim", &dir, &[]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(text(&o.stderr).contains("refusing to overwrite"), "{}", text(&o.stderr));
+    assert_eq!(std::fs::read(dir.join("metrics.csv")).unwrap(), before);
+}
+
+#[test]
+fn a_wrong_shaped_checkpoint_is_named() {
+    let tmp = tempfile::tempdir().unwrap();
+    let plain = tmp.path().join("plain");
+    let stacked = tmp.path().join("stacked");
+    assert!(train("bc", &plain, &[]).status.success());
+    assert!(train("bc", &stacked, &["--frame-stack", "2"]).status.success());
+    std::fs::copy(stacked.join("best.safetensors"), plain.join("best.safetensors")).unwrap();
+    let o = aim(&["eval", "--run", plain.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(2));
+    let e = text(&o.stderr);
+    assert!(e.contains("shape") && e.contains("best.safetensors"), "{e}");
+}
