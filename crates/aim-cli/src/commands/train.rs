@@ -64,6 +64,12 @@ pub struct TrainArgs {
     /// Stack this many observations.
     #[arg(long)]
     frame_stack: Option<usize>,
+    /// End the run after this many environment steps (default 5 x budget).
+    #[arg(long)]
+    max_total_steps: Option<u64>,
+    /// AIM: bootstrap of J_TD for discrete actions: max (Eq. 4) or agent (Q at mu_r(s')).
+    #[arg(long, value_parser = ["max", "agent"])]
+    td_bootstrap: Option<String>,
     /// Threads of the network kernels (default: all cores).
     #[arg(long)]
     threads: Option<usize>,
@@ -134,6 +140,12 @@ fn config_from(args: &TrainArgs) -> anyhow::Result<TrainConfig> {
     }
     if let Some(v) = args.frame_stack {
         cfg.frame_stack = v;
+    }
+    if let Some(v) = args.max_total_steps {
+        cfg.max_total_steps = Some(v);
+    }
+    if let Some(v) = &args.td_bootstrap {
+        cfg.aim.td_bootstrap = if v == "agent" { aim_learn::algo::aim::TdBootstrap::Agent } else { aim_learn::algo::aim::TdBootstrap::Max };
     }
     Ok(cfg)
 }

@@ -33,6 +33,10 @@
 //!    `warmup_steps = Some(n)`.
 //! 3. eps recomputed as training goes: `recompute_eps = true` (the paper sets it once).
 //! 4. MiniGrid: delta 0.1 (`delta`), seven actions and four stacked frames (env options).
+//!
+//! A diagnostic option of ours: `td_bootstrap = "agent"` bootstraps discrete J_TD at the agent's
+//! next action instead of the max over a'. With Q^I = +1 meaning "the expert would intervene",
+//! the printed max takes the most intervention-prone action at s', not the agent's.
 
 use super::{GateValues, Learner, Losses, Method};
 use crate::agent::{QLabel, QNet};
@@ -61,6 +65,18 @@ pub struct AimConfig {
     pub beta_sample: usize,
     /// Gradient steps of the initial Q^I training; None: grad_steps per warm-up step.
     pub q_init_steps: Option<u64>,
+    /// The bootstrap of J_TD for discrete actions: `max` over a' (Eq. 4 as printed), or `agent`:
+    /// Q_target(s', mu_r(s')), the agent's next action (what continuous actions always use).
+    pub td_bootstrap: TdBootstrap,
+}
+
+/// See [`AimConfig::td_bootstrap`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum TdBootstrap {
+    #[default]
+    Max,
+    Agent,
 }
 
 impl Default for AimConfig {
@@ -75,6 +91,7 @@ impl Default for AimConfig {
             recompute_eps: false,
             beta_sample: 1024,
             q_init_steps: None,
+            td_bootstrap: TdBootstrap::Max,
         }
     }
 }
@@ -158,7 +175,10 @@ impl Aim {
         let mut obs = human.obs;
         if self.cfg.td {
             let td = sample_union(&l.human, &l.novice, b, &mut l.rng);
-            let next_max = self.target_q.max_q(&td.next_obs, &l.policy);
+            let next_max = match self.cfg.td_bootstrap {
+                TdBootstrap::Max => self.target_q.max_q(&td.next_obs, &l.policy),
+                TdBootstrap::Agent => self.target_q.q(&td.next_obs, &l.policy.act_batch(&td.next_obs)),
+            };
             for i in 0..td.len() {
                 let target = td_target(self.cfg.gamma as f32, td.terminated[i], next_max[i]);
                 labels.push(QLabel { row: b + i, action: td.actions[i * ad..(i + 1) * ad].to_vec(), target, weight: w });
