@@ -23,6 +23,8 @@ struct Cli {
 enum Command {
     /// Train an agent with an expert in the loop (AIM, BC, HG-DAgger).
     Train(commands::train::TrainArgs),
+    /// Run every (method, seed) pair of a comparison in parallel and write the table.
+    Sweep(commands::sweep::SweepArgs),
     /// Re-evaluate a run's checkpoint on held-out seeds.
     Eval(commands::train::EvalArgs),
     /// List the registered environments and their spaces.
@@ -45,6 +47,7 @@ fn run() -> anyhow::Result<ExitCode> {
     match cli.command {
         Command::Train(args) => commands::train::run_train(args),
         Command::Eval(args) => commands::train::run_eval(args),
+        Command::Sweep(args) => commands::sweep::run(args),
         Command::Envs(args) => commands::envs::run(args),
         Command::Minigrid(cmd) => commands::minigrid::run(cmd),
         Command::Expert(cmd) => commands::expert::run(cmd),

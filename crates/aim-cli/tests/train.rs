@@ -120,3 +120,40 @@ fn a_wrong_shaped_checkpoint_is_named() {
     let e = text(&o.stderr);
     assert!(e.contains("shape") && e.contains("best.safetensors"), "{e}");
 }
+
+#[test]
+fn sweep_runs_every_pair_skips_finished_ones_and_refuses_to_mix() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cfg = tmp.path().join("tiny.toml");
+    std::fs::write(&cfg, "grad_steps = 2\nbatch_size = 16\neval_episodes = 3\neval_every = 20\n").unwrap();
+    let out = tmp.path().join("sweep");
+    let args = ["sweep", "--env", "MiniGrid-MultiRoom-N2-S4-v0", "--methods", "aim,bc", "--seeds", "0-1", "--budget", "40", "--config", cfg.to_str().unwrap(), "--out", out.to_str().unwrap()];
+    let o = aim(&args);
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    let md = std::fs::read_to_string(out.join("table.md")).unwrap();
+    assert!(md.contains("| expert | 1.00") && md.contains("| aim |") && md.contains("| bc |"), "{md}");
+    let csv = std::fs::read_to_string(out.join("table.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 4, "{csv}");
+    for m in ["aim", "bc"] {
+        for s in [0, 1] {
+            assert!(out.join(format!("{m}__MiniGrid-MultiRoom-N2-S4-v0__{s}/summary.json")).exists());
+        }
+    }
+    // Again: everything is skipped and the table is the same.
+    let o = aim(&args);
+    assert!(o.status.success());
+    assert_eq!(text(&o.stderr).matches("skipped").count(), 4, "{}", text(&o.stderr));
+    assert_eq!(std::fs::read_to_string(out.join("table.md")).unwrap(), md);
+    // A different sweep into the same directory is refused.
+    let o = aim(&["sweep", "--env", "MiniGrid-MultiRoom-N2-S4-v0", "--methods", "hg-dagger", "--seeds", "0-1", "--budget", "40", "--out", out.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(text(&o.stderr).contains("holds a different sweep"), "{}", text(&o.stderr));
+    for (methods, seeds, needle) in [("", "0", "--methods is empty"), ("bc", "5-2", "the range is empty")] {
+        let dir = tmp.path().join("other");
+        let a = ["sweep", "--env", "MiniGrid-MultiRoom-N2-S4-v0", "--methods", methods, "--seeds", seeds, "--out", dir.to_str().unwrap()];
+        let o = aim(&a);
+        assert_eq!(o.status.code(), Some(2));
+        assert!(text(&o.stderr).contains(needle), "{}", text(&o.stderr));
+        assert!(!dir.exists());
+    }
+}

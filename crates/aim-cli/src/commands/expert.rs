@@ -3,7 +3,7 @@
 use std::process::ExitCode;
 
 use aim_envs::minigrid::{BfsExpert, MiniGrid};
-use aim_envs::{Action, Env};
+use aim_envs::Action;
 use anyhow::Context;
 
 #[derive(Debug, clap::Subcommand)]
@@ -39,17 +39,17 @@ pub struct EvalReport {
     pub mean_length: f64,
 }
 
-pub fn run(cmd: Command) -> anyhow::Result<ExitCode> {
-    let Command::Eval(args) = cmd;
-    let mut env = super::make_env(&args.env)?;
-    args.seed.checked_add(args.episodes).with_context(|| format!("--seed {} plus --episodes {} overflows a 64-bit seed", args.seed, args.episodes))?;
+/// The BFS expert alone on `episodes` episodes with seeds `seed..`.
+pub fn evaluate_expert(env_id: &str, episodes: u64, seed: u64) -> anyhow::Result<EvalReport> {
+    let mut env = super::make_env(env_id)?;
+    seed.checked_add(episodes).with_context(|| format!("--seed {seed} plus --episodes {episodes} overflows a 64-bit seed"))?;
     if env.unwrapped().downcast_ref::<MiniGrid>().is_none() {
-        anyhow::bail!("no expert for `{}` yet: experts exist for the MiniGrid environments", args.env);
+        anyhow::bail!("no expert for `{env_id}` yet: experts exist for the MiniGrid environments");
     }
     let mut expert = BfsExpert::new();
     let (mut successes, mut total_return, mut total_len) = (0u64, 0.0f64, 0u64);
-    for i in 0..args.episodes {
-        let seed = args.seed + i;
+    for i in 0..episodes {
+        let seed = seed + i;
         env.reset(Some(seed));
         loop {
             let grid: &MiniGrid = env.unwrapped().downcast_ref().expect("checked above");
@@ -65,15 +65,20 @@ pub fn run(cmd: Command) -> anyhow::Result<ExitCode> {
             }
         }
     }
-    let n = args.episodes as f64;
-    let report = EvalReport {
-        env: args.env.clone(),
+    let n = episodes as f64;
+    Ok(EvalReport {
+        env: env_id.to_string(),
         expert: "bfs",
-        episodes: args.episodes,
+        episodes,
         success_rate: successes as f64 / n,
         mean_return: total_return / n,
         mean_length: total_len as f64 / n,
-    };
+    })
+}
+
+pub fn run(cmd: Command) -> anyhow::Result<ExitCode> {
+    let Command::Eval(args) = cmd;
+    let report = evaluate_expert(&args.env, args.episodes, args.seed)?;
     if args.json {
         crate::output::print_json(&report)?;
     } else {

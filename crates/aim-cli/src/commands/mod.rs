@@ -5,6 +5,7 @@ pub mod envs;
 pub mod expert;
 pub mod minigrid;
 pub mod render;
+pub mod sweep;
 pub mod train;
 
 /// Makes an environment from its id, with the registry's error (known ids, a suggestion).

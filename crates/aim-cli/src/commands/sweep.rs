@@ -1,0 +1,258 @@
+//! `aim sweep`: every (method, seed) pair of a comparison, in parallel, then the table.
+//!
+//! Each pair is one `aim train` process with one network thread (one run per core measures
+//! faster than one run on all cores, and processes keep runs independent). Pairs whose run
+//! directory holds a `summary.json` are skipped; pairs with a run directory but no summary are
+//! resumed. `DIR/sweep.toml` records what the sweep is; a directory holding a different sweep is
+//! refused, so results are never mixed. `DIR/table.md` and `DIR/table.csv` are written at the end.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, ExitCode};
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::Mutex;
+
+use aim_learn::train::Summary;
+use anyhow::Context;
+
+/// Run a whole comparison: methods x seeds, in parallel over the cores.
+#[derive(Debug, clap::Args)]
+pub struct SweepArgs {
+    /// Environment id (see `aim envs`).
+    #[arg(long)]
+    env: String,
+    /// Comma-separated methods (aim, bc, hg-dagger).
+    #[arg(long)]
+    methods: String,
+    /// Seeds: a range `0-4` or a list `0,2,7`.
+    #[arg(long, default_value = "0-4")]
+    seeds: String,
+    /// Expert-involved steps of every run.
+    #[arg(long, default_value_t = 2000, value_parser = clap::value_parser!(u64).range(1..))]
+    budget: u64,
+    /// The sweep directory.
+    #[arg(long)]
+    out: PathBuf,
+    /// Runs at a time (default: the number of cores).
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
+    jobs: Option<u64>,
+    /// A TOML configuration applied to every run (env, method, seed and budget come from the sweep).
+    #[arg(long)]
+    config: Option<PathBuf>,
+}
+
+/// What `sweep.toml` records.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct SweepSpec {
+    env: String,
+    methods: Vec<String>,
+    seeds: Vec<u64>,
+    budget: u64,
+    /// The shared configuration's text, if any.
+    config: Option<String>,
+}
+
+/// Parses `0-4` or `0,2,7`.
+pub fn parse_seeds(s: &str) -> anyhow::Result<Vec<u64>> {
+    let bad = || anyhow::anyhow!("--seeds `{s}`: expected a range like `0-4` or a list like `0,2,7` of non-negative integers");
+    let seeds: Vec<u64> = if let Some((a, b)) = s.split_once('-') {
+        let (a, b): (u64, u64) = (a.trim().parse().map_err(|_| bad())?, b.trim().parse().map_err(|_| bad())?);
+        if a > b {
+            anyhow::bail!("--seeds `{s}`: the range is empty ({a} > {b}); write it low-high, e.g. `{b}-{a}`");
+        }
+        (a..=b).collect()
+    } else {
+        s.split(',').map(|x| x.trim().parse().map_err(|_| bad())).collect::<anyhow::Result<_>>()?
+    };
+    if seeds.is_empty() {
+        return Err(bad());
+    }
+    let mut dedup = seeds.clone();
+    dedup.sort_unstable();
+    dedup.dedup();
+    if dedup.len() != seeds.len() {
+        anyhow::bail!("--seeds `{s}`: a seed is listed twice");
+    }
+    Ok(seeds)
+}
+
+fn parse_methods(s: &str) -> anyhow::Result<Vec<String>> {
+    let methods: Vec<String> = s.split(',').map(|m| m.trim().to_string()).filter(|m| !m.is_empty()).collect();
+    if methods.is_empty() {
+        anyhow::bail!("--methods is empty: give one or more of {}", aim_learn::algo::METHODS.join(", "));
+    }
+    for m in &methods {
+        if !aim_learn::algo::METHODS.contains(&m.as_str()) {
+            anyhow::bail!("--methods: unknown method `{m}`; known: {}", aim_learn::algo::METHODS.join(", "));
+        }
+    }
+    Ok(methods)
+}
+
+fn run_dir(out: &Path, method: &str, env: &str, seed: u64) -> PathBuf {
+    out.join(format!("{method}__{env}__{seed}"))
+}
+
+pub fn run(args: SweepArgs) -> anyhow::Result<ExitCode> {
+    let methods = parse_methods(&args.methods)?;
+    let seeds = parse_seeds(&args.seeds)?;
+    super::make_env(&args.env)?; // an unknown id fails here, before anything is written
+    let config = match &args.config {
+        Some(p) => Some(std::fs::read_to_string(p).with_context(|| format!("cannot read config `{}`", p.display()))?),
+        None => None,
+    };
+    let spec = SweepSpec { env: args.env.clone(), methods, seeds, budget: args.budget, config };
+    let spec_path = args.out.join("sweep.toml");
+    if spec_path.exists() {
+        let text = std::fs::read_to_string(&spec_path).with_context(|| format!("cannot read `{}`", spec_path.display()))?;
+        let existing: SweepSpec = toml::from_str(&text).with_context(|| format!("`{}` is not a sweep description", spec_path.display()))?;
+        if existing != spec {
+            anyhow::bail!(
+                "`{}` holds a different sweep ({} with {:?}, seeds {:?}, budget {}): refusing to mix results; choose another --out",
+                args.out.display(),
+                existing.env,
+                existing.methods,
+                existing.seeds,
+                existing.budget
+            );
+        }
+    } else if args.out.exists() && std::fs::read_dir(&args.out).map(|mut d| d.next().is_some()).unwrap_or(true) {
+        anyhow::bail!("`{}` is not empty and holds no sweep.toml: refusing to write a sweep into it", args.out.display());
+    } else {
+        std::fs::create_dir_all(&args.out).with_context(|| format!("cannot create `{}`", args.out.display()))?;
+        crate::output::write_atomic(&spec_path, toml::to_string(&spec)?.as_bytes())?;
+    }
+    let shared_config = match &spec.config {
+        Some(text) => {
+            let p = args.out.join("shared-config.toml");
+            crate::output::write_atomic(&p, text.as_bytes())?;
+            Some(p)
+        }
+        None => None,
+    };
+
+    let pairs: Vec<(String, u64)> = spec.methods.iter().flat_map(|m| spec.seeds.iter().map(move |&s| (m.clone(), s))).collect();
+    let jobs = args.jobs.map(|j| j as usize).unwrap_or_else(|| std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1));
+    let exe = std::env::current_exe().context("cannot find the aim executable")?;
+    let next = AtomicUsize::new(0);
+    let failures = Mutex::new(Vec::new());
+    let start = std::time::Instant::now();
+    std::thread::scope(|scope| {
+        for _ in 0..jobs.min(pairs.len()) {
+            scope.spawn(|| loop {
+                let i = next.fetch_add(1, Ordering::SeqCst);
+                let Some((method, seed)) = pairs.get(i) else { break };
+                let dir = run_dir(&args.out, method, &spec.env, *seed);
+                if dir.join("summary.json").exists() {
+                    eprintln!("{method} seed {seed}: finished before, skipped");
+                    continue;
+                }
+                let mut cmd = Command::new(&exe);
+                cmd.arg("train").arg("--threads").arg("1").arg("--json");
+                if dir.join("config.toml").exists() {
+                    cmd.arg("--resume").arg(&dir);
+                } else {
+                    cmd.args(["--env", &spec.env, "--method", method, "--seed", &seed.to_string(), "--budget", &spec.budget.to_string()]);
+                    cmd.arg("--out").arg(&dir);
+                    if let Some(c) = &shared_config {
+                        cmd.arg("--config").arg(c);
+                    }
+                }
+                let t = std::time::Instant::now();
+                match cmd.output() {
+                    Ok(o) if o.status.success() => eprintln!("{method} seed {seed}: done in {:.0} s", t.elapsed().as_secs_f64()),
+                    Ok(o) => failures.lock().unwrap().push(format!("{method} seed {seed}: {}", String::from_utf8_lossy(&o.stderr).trim())),
+                    Err(e) => failures.lock().unwrap().push(format!("{method} seed {seed}: cannot start aim: {e}")),
+                }
+            });
+        }
+    });
+    let failures = failures.into_inner().unwrap();
+    if !failures.is_empty() {
+        anyhow::bail!("{} run(s) failed (rerun the same command to resume):\n{}", failures.len(), failures.join("\n"));
+    }
+    let mut summaries = Vec::new();
+    for (method, seed) in &pairs {
+        let p = run_dir(&args.out, method, &spec.env, *seed).join("summary.json");
+        let text = std::fs::read_to_string(&p).with_context(|| format!("cannot read `{}`", p.display()))?;
+        summaries.push(serde_json::from_str::<Summary>(&text).with_context(|| format!("`{}`", p.display()))?);
+    }
+    let expert = expert_row(&spec.env)?;
+    let (md, csv) = tables(&spec, &summaries, expert);
+    crate::output::write_atomic(&args.out.join("table.md"), md.as_bytes())?;
+    crate::output::write_atomic(&args.out.join("table.csv"), csv.as_bytes())?;
+    print!("{md}");
+    eprintln!("sweep of {} runs finished in {:.0} s; tables in {}", pairs.len(), start.elapsed().as_secs_f64(), args.out.display());
+    Ok(ExitCode::SUCCESS)
+}
+
+/// The expert's own success and return on the evaluation seeds (0..50).
+fn expert_row(env_id: &str) -> anyhow::Result<(f64, f64)> {
+    let r = super::expert::evaluate_expert(env_id, 50, 0)?;
+    Ok((r.success_rate, r.mean_return))
+}
+
+fn mean_sd(v: &[f64]) -> (f64, f64) {
+    let n = v.len().max(1) as f64;
+    let m = v.iter().sum::<f64>() / n;
+    let var = v.iter().map(|x| (x - m) * (x - m)).sum::<f64>() / n;
+    (m, var.sqrt())
+}
+
+/// The paper's table layout (Tables 2 and 3): per method, mean ± standard deviation over seeds.
+fn tables(spec: &SweepSpec, runs: &[Summary], expert: (f64, f64)) -> (String, String) {
+    let mut md = format!(
+        "{} — {} seeds ({:?}), budget {} expert-involved steps; mean ± sd over seeds\n\n\
+         | method | best success | best return | last success | last return | expert data (rate) | total data |\n\
+         |---|---|---|---|---|---|---|\n",
+        spec.env,
+        spec.seeds.len(),
+        spec.seeds,
+        spec.budget
+    );
+    md.push_str(&format!("| expert | {:.2} | {:.3} | - | - | - | - |\n", expert.0, expert.1));
+    let mut csv = String::from("method,seeds,best_success_mean,best_success_sd,best_return_mean,best_return_sd,last_success_mean,last_success_sd,last_return_mean,last_return_sd,expert_data_mean,expert_data_sd,intervention_rate_mean,total_data_mean,total_data_sd\n");
+    csv.push_str(&format!("expert,,{},,{},,,,,,,,,,\n", expert.0, expert.1));
+    for m in &spec.methods {
+        let rs: Vec<&Summary> = runs.iter().filter(|r| &r.method == m).collect();
+        let col = |f: &dyn Fn(&Summary) -> f64| mean_sd(&rs.iter().map(|r| f(r)).collect::<Vec<_>>());
+        let bs = col(&|r| r.best.success_rate);
+        let br = col(&|r| r.best.mean_return);
+        let ls = col(&|r| r.last.success_rate);
+        let lr = col(&|r| r.last.mean_return);
+        let ed = col(&|r| r.expert_data as f64);
+        let ir = col(&|r| r.intervention_rate);
+        let td = col(&|r| r.total_steps as f64);
+        md.push_str(&format!(
+            "| {m} | {:.2} ± {:.2} | {:.3} ± {:.3} | {:.2} ± {:.2} | {:.3} ± {:.3} | {:.2}K ({:.2}) | {:.2}K |\n",
+            bs.0, bs.1, br.0, br.1, ls.0, ls.1, lr.0, lr.1, ed.0 / 1000.0, ir.0, td.0 / 1000.0
+        ));
+        csv.push_str(&format!(
+            "{m},{},{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
+            rs.len(), bs.0, bs.1, br.0, br.1, ls.0, ls.1, lr.0, lr.1, ed.0, ed.1, ir.0, td.0, td.1
+        ));
+    }
+    (md, csv)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn seeds_parse() {
+        assert_eq!(parse_seeds("0-4").unwrap(), vec![0, 1, 2, 3, 4]);
+        assert_eq!(parse_seeds("3,1").unwrap(), vec![3, 1]);
+        assert!(parse_seeds("5-2").unwrap_err().to_string().contains("empty"));
+        assert!(parse_seeds("a-b").is_err());
+        assert!(parse_seeds("1,1").is_err());
+        assert!(parse_seeds("").is_err());
+    }
+
+    #[test]
+    fn methods_parse() {
+        assert_eq!(parse_methods("aim, bc").unwrap(), vec!["aim", "bc"]);
+        assert!(parse_methods(",").unwrap_err().to_string().contains("empty"));
+        assert!(parse_methods("aim,pvpp").unwrap_err().to_string().contains("unknown method `pvpp`"));
+    }
+}
