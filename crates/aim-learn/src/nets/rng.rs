@@ -28,11 +28,10 @@ impl SplitMix64 {
 
 impl UniformRng for SplitMix64 {
     fn next_u64(&mut self) -> u64 {
+        // aim_envs' splitmix64(x) mixes x + the golden gamma: the next output of this stream.
+        let z = aim_envs::rng::splitmix64(self.state);
         self.state = self.state.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.state;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
+        z
     }
 }
 
