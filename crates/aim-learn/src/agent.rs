@@ -93,7 +93,7 @@ pub fn encode_obs(obs: &Observation) -> Vec<f32> {
     }
 }
 
-/// Learning rate of both networks (paper: 1e-4).
+/// The paper's MiniGrid CNN with `outputs` outputs, Adam at `lr`, initialised from `seed`.
 pub fn cnn(spaces: &Spaces, outputs: usize, lr: f32, seed: u64) -> GridCnn {
     GridCnn::new(&CnnConfig::new(spaces.grid_channels.expect("grid"), outputs).with_lr(lr), seed)
 }
@@ -261,17 +261,6 @@ impl QNet {
                 let w: Vec<f32> = labels.iter().map(|l| l.weight).collect();
                 net.q_regression_step(&o, &a, &t, &w)
             }
-        }
-    }
-
-    /// One Adam step on `sum_i w_i (Q(s_i, a_i) - y_i)^2`. Returns the loss.
-    pub fn regression_step(&mut self, obs: &[f32], actions: &[f32], targets: &[f32], weights: &[f32]) -> f32 {
-        match self {
-            QNet::Grid(net) => {
-                let idx: Vec<usize> = actions.iter().map(|&a| a as usize).collect();
-                net.q_regression_step(obs, &idx, targets, weights)
-            }
-            QNet::Mlp(net) => net.q_regression_step(obs, actions, targets, weights),
         }
     }
 

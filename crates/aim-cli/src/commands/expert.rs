@@ -2,8 +2,8 @@
 
 use std::process::ExitCode;
 
-use aim_envs::minigrid::{BfsExpert, MiniGrid};
-use aim_envs::Action;
+use aim_envs::registry::ActionSet;
+use aim_learn::expert::make_expert;
 use anyhow::Context;
 
 #[derive(Debug, clap::Subcommand)]
@@ -39,36 +39,31 @@ pub struct EvalReport {
     pub mean_length: f64,
 }
 
-/// The BFS expert alone on `episodes` episodes with seeds `seed..`.
+/// The environment's expert alone on `episodes` episodes with seeds `seed..`.
 pub fn evaluate_expert(env_id: &str, episodes: u64, seed: u64) -> anyhow::Result<EvalReport> {
     let mut env = super::make_env(env_id)?;
     seed.checked_add(episodes).with_context(|| format!("--seed {seed} plus --episodes {episodes} overflows a 64-bit seed"))?;
-    if env.unwrapped().downcast_ref::<MiniGrid>().is_none() {
-        anyhow::bail!("no expert for `{env_id}` yet: experts exist for the MiniGrid environments");
-    }
-    let mut expert = BfsExpert::new();
+    let mut expert = make_expert(&*env, ActionSet::Full)?;
     let (mut successes, mut total_return, mut total_len) = (0u64, 0.0f64, 0u64);
     for i in 0..episodes {
         let seed = seed + i;
-        env.reset(Some(seed));
+        let (mut obs, _) = env.reset(Some(seed));
         loop {
-            let grid: &MiniGrid = env.unwrapped().downcast_ref().expect("checked above");
-            let action = expert.act(grid).with_context(|| format!("the expert finds no path to the goal (seed {seed})"))?;
-            let step = env.step(&Action::Discrete(action as usize))?;
+            let action = expert.act(&*env, &obs).with_context(|| format!("the expert has no action (seed {seed})"))?;
+            let step = env.step(&action)?;
             total_return += step.reward;
             total_len += 1;
-            if step.info.success {
-                successes += 1;
-            }
+            successes += step.info.success as u64;
             if step.done() {
                 break;
             }
+            obs = step.obs;
         }
     }
     let n = episodes as f64;
     Ok(EvalReport {
         env: env_id.to_string(),
-        expert: "bfs",
+        expert: expert.name(),
         episodes,
         success_rate: successes as f64 / n,
         mean_return: total_return / n,

@@ -117,13 +117,12 @@ pub struct Aim {
     beta: f64,
     /// Switch-to-agent threshold (Eq. 8).
     eps: f64,
-    last_q: Option<f64>,
 }
 
 impl Aim {
     pub fn new(cfg: AimConfig, expert_eps: f32, proxy_q: QNet) -> Self {
         let target_q = proxy_q.clone();
-        Self { cfg, expert_eps, proxy_q, target_q, phase: Phase::WarmUp { trajectories: 0, steps: 0 }, beta: f64::INFINITY, eps: 0.0, last_q: None }
+        Self { cfg, expert_eps, proxy_q, target_q, phase: Phase::WarmUp { trajectories: 0, steps: 0 }, beta: f64::INFINITY, eps: 0.0 }
     }
 
     fn warm_up_done(&self) -> bool {
@@ -249,7 +248,6 @@ impl Method for Aim {
             Phase::WarmUp { .. } => Control { expert_acts: action_differs(a_r, a_h, self.expert_eps, discrete), expert_involved: true },
             Phase::RobotGated { takeover } => {
                 let q = self.proxy_q.q(s, a_r)[0] as f64;
-                self.last_q = Some(q);
                 // Alg. 2: a takeover continues from the previous step, or starts when
                 // Q^I(s, a_r) > beta (the switch-to-human gate I^r, Eq. 7).
                 let expert_acts = (takeover && expert_in_control) || q > self.beta;
@@ -323,19 +321,18 @@ impl Method for Aim {
     fn gate_values(&self) -> GateValues {
         match self.phase {
             Phase::WarmUp { .. } => GateValues::default(),
-            Phase::RobotGated { .. } => GateValues { beta: Some(self.beta), eps: Some(self.eps), last_q: self.last_q },
+            Phase::RobotGated { .. } => GateValues { beta: Some(self.beta), eps: Some(self.eps) },
         }
     }
 
     fn state(&self) -> serde_json::Value {
-        serde_json::json!({ "phase": self.phase, "beta": self.beta, "eps": self.eps, "last_q": self.last_q })
+        serde_json::json!({ "phase": self.phase, "beta": self.beta, "eps": self.eps })
     }
 
     fn restore(&mut self, state: &serde_json::Value) -> Result<(), String> {
         self.phase = serde_json::from_value(state["phase"].clone()).map_err(|e| format!("aim phase: {e}"))?;
         self.beta = state["beta"].as_f64().unwrap_or(f64::INFINITY);
         self.eps = state["eps"].as_f64().ok_or("aim eps missing")?;
-        self.last_q = state["last_q"].as_f64();
         Ok(())
     }
 

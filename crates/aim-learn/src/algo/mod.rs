@@ -58,8 +58,6 @@ pub struct Losses {
 pub struct GateValues {
     pub beta: Option<f64>,
     pub eps: Option<f64>,
-    /// Q^I(s, a_r) at the last agent proposal, where the method has a proxy Q.
-    pub last_q: Option<f64>,
 }
 
 /// One interactive learning method.
