@@ -1,0 +1,22 @@
+//! A native driving environment faithful to MetaDrive's safety benchmark
+//! (`metadrive-simulator` 0.4.3, `SafeMetaDriveEnv`, `LidarStateObservation`).
+//!
+//! Layout:
+//! - [`random_state`]: numpy's legacy `RandomState` (MT19937) and gym's `hash_seed`, bit-exact.
+//! - [`lane`]: straight and circular lanes in longitudinal/lateral coordinates, line types.
+//! - [`network`]: the road network (roads between nodes, lanes per road) and route finding.
+//! - [`blocks`]: the block vocabulary (I, S, C, r, R, X, T, O) and their sockets.
+//! - [`map`]: procedural maps from a seed (MetaDrive's BIG algorithm) and maps loaded from JSON.
+//! - [`vehicle`]: vehicle dynamics at 0.1 s per step, calibrated to MetaDrive's Bullet behaviour.
+//! - [`geometry`] and [`lidar`]: footprints, overlaps, and the 240-ray lidar.
+//! - [`ppo_expert`]: MetaDrive's own PPO expert (weights shipped with the crate).
+
+pub mod blocks;
+pub mod geometry;
+pub mod lane;
+pub mod lidar;
+pub mod map;
+pub mod network;
+pub mod ppo_expert;
+pub mod random_state;
+pub mod vehicle;
