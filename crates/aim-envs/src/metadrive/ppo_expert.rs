@@ -74,7 +74,8 @@ pub enum PpoExpertError {
 
 /// MetaDrive's PPO expert: a tanh MLP 275 -> 256 -> 256 -> 4 in f32.
 ///
-/// Cheap to clone (about 340 KB of weights); `Send + Sync`, so one instance can serve many threads.
+/// Holds about 550 KB of weights; `Send + Sync`, so one instance (behind an `Arc`) can serve many
+/// threads.
 #[derive(Clone, PartialEq)]
 pub struct PpoExpert {
     /// `fc_1.kernel`, row-major `[in = 275][out = 256]`.
@@ -126,11 +127,8 @@ impl PpoExpert {
                     found: view.shape().to_vec(),
                 });
             }
-            let values: Vec<f32> = view
-                .data()
-                .chunks_exact(4)
-                .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
-                .collect();
+            let values: Vec<f32> =
+                view.data().chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
             if values.iter().any(|v| !v.is_finite()) {
                 return Err(PpoExpertError::NonFinite(name.to_string()));
             }
@@ -208,18 +206,30 @@ impl PpoExpert {
     }
 }
 
-/// `out = b + x · w` with `w` row-major `[x.len()][out.len()]`, accumulated row by row (the inner
-/// loop runs over contiguous outputs, which the compiler vectorises). Zero inputs are skipped:
-/// adding `0 * w` to a finite sum changes nothing.
+/// `out = b + x · w` with `w` row-major `[x.len()][out.len()]`. Rows are taken four at a time
+/// (the inner loop runs over contiguous outputs, which the compiler vectorises, and reads and
+/// writes `out` once per four rows); groups of four zero inputs are skipped (MetaDrive's
+/// observation has many zeros, and adding `0 * w` to a finite sum changes nothing).
 #[inline]
 fn dense(x: &[f32], w: &[f32], b: &[f32], out: &mut [f32]) {
     let n = out.len();
     debug_assert_eq!(w.len(), x.len() * n);
     out.copy_from_slice(b);
-    for (&xi, row) in x.iter().zip(w.chunks_exact(n)) {
-        if xi == 0.0 {
+    let mut xs = x.chunks_exact(4);
+    let mut ws = w.chunks_exact(4 * n);
+    for (x4, w4) in (&mut xs).zip(&mut ws) {
+        if x4.iter().all(|&v| v == 0.0) {
             continue;
         }
+        let (r0, rest) = w4.split_at(n);
+        let (r1, rest) = rest.split_at(n);
+        let (r2, r3) = rest.split_at(n);
+        let (x0, x1, x2, x3) = (x4[0], x4[1], x4[2], x4[3]);
+        for ((((o, &a), &b), &c), &d) in out.iter_mut().zip(r0).zip(r1).zip(r2).zip(r3) {
+            *o += (x0 * a + x1 * b) + (x2 * c + x3 * d);
+        }
+    }
+    for (&xi, row) in xs.remainder().iter().zip(w[x.len() / 4 * 4 * n..].chunks_exact(n)) {
         for (o, &wij) in out.iter_mut().zip(row) {
             *o += xi * wij;
         }
@@ -346,16 +356,24 @@ mod tests {
         let cases: [((usize, usize), [f32; 4]); 3] = [
             ((37, 11), [0.967_898_25, 1.478_030_9, -1.628_459_9, -0.597_546_04]),
             ((53, 7), [-1.153_864_5, -2.470_687_2, -2.924_228, -0.316_099_82]),
-            ((1, 0), [-1.197_599_8, -0.549_419_52, -2.527_766_2, -1.320_923_6]),
+            ((1, 0), [-1.197_599_8, -0.549_419_5, -2.527_766_2, -1.320_923_6]),
         ];
         let e = PpoExpert::new();
+        let mut worst = 0f32;
         for ((a, b), want) in cases {
             let (mean, log_std) = e.mean_and_log_std(&pattern(a, b));
             let got = [mean[0], mean[1], log_std[0], log_std[1]];
             for k in 0..4 {
-                assert!((got[k] - want[k]).abs() < 1e-5, "pattern({a},{b}) output {k}: {} vs numpy {}", got[k], want[k]);
+                worst = worst.max((got[k] - want[k]).abs());
+                assert!(
+                    (got[k] - want[k]).abs() < 1e-5,
+                    "pattern({a},{b}) output {k}: {} vs numpy {}",
+                    got[k],
+                    want[k]
+                );
             }
         }
+        eprintln!("largest difference from numpy: {worst:e}");
     }
 
     #[test]
@@ -406,8 +424,8 @@ mod tests {
         assert!(matches!(PpoExpert::from_safetensors(b"not a file"), Err(PpoExpertError::Format(_))));
         // A valid file with a tensor of the wrong shape.
         let data: Vec<u8> = (0..4).flat_map(|_| 1f32.to_le_bytes()).collect();
-        let view = safetensors::tensor::TensorView::new(safetensors::Dtype::F32, vec![2, 2], &data)
-            .expect("a valid view");
+        let view =
+            safetensors::tensor::TensorView::new(safetensors::Dtype::F32, vec![2, 2], &data).expect("a valid view");
         let bytes = safetensors::serialize([("fc_out.bias", view)], None).expect("serialisable");
         assert!(matches!(PpoExpert::from_safetensors(&bytes), Err(PpoExpertError::Shape { .. })));
         let view = safetensors::tensor::TensorView::new(safetensors::Dtype::F32, vec![4], &data).expect("a valid view");
