@@ -70,13 +70,19 @@ impl Vec2 {
     /// The vector turned 90 degrees anticlockwise (to the left).
     #[inline]
     pub fn perp(self) -> Vec2 {
-        Vec2 { x: -self.y, y: self.x }
+        Vec2 {
+            x: -self.y,
+            y: self.x,
+        }
     }
 
     /// The vector rotated anticlockwise by the angle whose cosine and sine are `c` and `s`.
     #[inline]
     pub fn rotate_cs(self, c: f64, s: f64) -> Vec2 {
-        Vec2 { x: c * self.x - s * self.y, y: s * self.x + c * self.y }
+        Vec2 {
+            x: c * self.x - s * self.y,
+            y: s * self.x + c * self.y,
+        }
     }
 
     /// The vector rotated anticlockwise by `angle` radians.
@@ -111,7 +117,10 @@ impl Add for Vec2 {
     type Output = Vec2;
     #[inline]
     fn add(self, o: Vec2) -> Vec2 {
-        Vec2 { x: self.x + o.x, y: self.y + o.y }
+        Vec2 {
+            x: self.x + o.x,
+            y: self.y + o.y,
+        }
     }
 }
 
@@ -127,7 +136,10 @@ impl Sub for Vec2 {
     type Output = Vec2;
     #[inline]
     fn sub(self, o: Vec2) -> Vec2 {
-        Vec2 { x: self.x - o.x, y: self.y - o.y }
+        Vec2 {
+            x: self.x - o.x,
+            y: self.y - o.y,
+        }
     }
 }
 
@@ -143,7 +155,10 @@ impl Mul<f64> for Vec2 {
     type Output = Vec2;
     #[inline]
     fn mul(self, k: f64) -> Vec2 {
-        Vec2 { x: self.x * k, y: self.y * k }
+        Vec2 {
+            x: self.x * k,
+            y: self.y * k,
+        }
     }
 }
 
@@ -159,7 +174,10 @@ impl Neg for Vec2 {
     type Output = Vec2;
     #[inline]
     fn neg(self) -> Vec2 {
-        Vec2 { x: -self.x, y: -self.y }
+        Vec2 {
+            x: -self.x,
+            y: -self.y,
+        }
     }
 }
 
@@ -238,7 +256,12 @@ pub struct OrientedBox {
 impl OrientedBox {
     /// A box from its centre, heading, length (along the heading) and width.
     pub const fn new(center: Vec2, heading: f64, length: f64, width: f64) -> Self {
-        OrientedBox { center, heading, length, width }
+        OrientedBox {
+            center,
+            heading,
+            length,
+            width,
+        }
     }
 
     /// Unit vectors along the length axis (forward) and the width axis (left).
@@ -568,7 +591,12 @@ impl Obstacle {
         Obstacle {
             id,
             kind: ObstacleKind::Vehicle(class),
-            shape: Shape::Box(OrientedBox::new(center, heading, class.length(), class.width())),
+            shape: Shape::Box(OrientedBox::new(
+                center,
+                heading,
+                class.length(),
+                class.width(),
+            )),
         }
     }
 
@@ -595,7 +623,12 @@ impl Obstacle {
         Obstacle {
             id,
             kind: ObstacleKind::TrafficBarrier,
-            shape: Shape::Box(OrientedBox::new(center, heading, BARRIER_DEPTH, BARRIER_SPAN)),
+            shape: Shape::Box(OrientedBox::new(
+                center,
+                heading,
+                BARRIER_DEPTH,
+                BARRIER_SPAN,
+            )),
         }
     }
 
@@ -684,8 +717,18 @@ mod tests {
         assert!(a.overlaps_box(&OrientedBox::new(Vec2::new(4.0, 0.0), 0.0, 4.0, 2.0)));
         // A 45-degree box whose corner pokes into a's front face only on the rotated axes.
         let d = 2.0 + 0.5 * 2f64.sqrt() * 1.0; // corner reaches x = 2 exactly for a unit square
-        assert!(a.overlaps_box(&OrientedBox::new(Vec2::new(d - 0.01, 0.0), FRAC_PI_4, 1.0, 1.0)));
-        assert!(!a.overlaps_box(&OrientedBox::new(Vec2::new(d + 0.01, 0.0), FRAC_PI_4, 1.0, 1.0)));
+        assert!(a.overlaps_box(&OrientedBox::new(
+            Vec2::new(d - 0.01, 0.0),
+            FRAC_PI_4,
+            1.0,
+            1.0
+        )));
+        assert!(!a.overlaps_box(&OrientedBox::new(
+            Vec2::new(d + 0.01, 0.0),
+            FRAC_PI_4,
+            1.0,
+            1.0
+        )));
         // Separated only along the rotated box's width axis: a thin box across a's corner
         // diagonal, its centre t metres out from the corner (2, 1) along (1, 1)/sqrt(2); its
         // half width is 0.1, so it overlaps for t <= 0.1 though the x and y axes overlap either way.

@@ -110,11 +110,20 @@ impl Lidar {
     /// If `num_rays == 0` or `range` is not positive and finite.
     pub fn new(num_rays: usize, range: f64) -> Self {
         assert!(num_rays > 0, "a lidar needs at least one ray");
-        assert!(range > 0.0 && range.is_finite(), "lidar range must be positive");
+        assert!(
+            range > 0.0 && range.is_finite(),
+            "lidar range must be positive"
+        );
         let step = std::f64::consts::TAU / num_rays as f64;
         // Same angles as upstream: np.arange(0, n) * (2*pi/n).
-        let dirs = (0..num_rays).map(|i| Vec2::from_angle(i as f64 * step)).collect();
-        Lidar { num_rays, range, dirs }
+        let dirs = (0..num_rays)
+            .map(|i| Vec2::from_angle(i as f64 * step))
+            .collect();
+        Lidar {
+            num_rays,
+            range,
+            dirs,
+        }
     }
 
     /// MetaDrive's lidar: 240 rays of 50 m.
@@ -214,7 +223,12 @@ impl Lidar {
                     }
                 });
             }
-            detected.push(Detection { index, id: ob.id, center_distance, ray_distance });
+            detected.push(Detection {
+                index,
+                id: ob.id,
+                center_distance,
+                ray_distance,
+            });
         }
         detected.sort_by(|a, b| a.center_distance.total_cmp(&b.center_distance));
     }
@@ -270,38 +284,65 @@ impl Lidar {
                 // Ray origin (the ego, at -m from the box centre) in the box frame.
                 let ox = -(m.x * cu + m.y * su);
                 let oy = -(-m.x * su + m.y * cu);
-                LocalGeom::Box { cu, su, ox, oy, hl: 0.5 * b.length, hw: 0.5 * b.width }
+                LocalGeom::Box {
+                    cu,
+                    su,
+                    ox,
+                    oy,
+                    hl: 0.5 * b.length,
+                    hw: 0.5 * b.width,
+                }
             }
         };
-        Some(Local { m, dist: dist_sq.sqrt(), radius, geom })
+        Some(Local {
+            m,
+            dist: dist_sq.sqrt(),
+            radius,
+            geom,
+        })
+    }
+
+    /// The rays `lo..=hi` (indices modulo the number of rays) that can reach the prepared
+    /// obstacle: those within the angle its bounding circle subtends, or all of them when the ray
+    /// origin lies inside that circle.
+    #[inline]
+    fn ray_interval(&self, l: &Local) -> (i64, i64) {
+        let n = self.num_rays as i64;
+        if l.dist <= l.radius {
+            return (0, n - 1);
+        }
+        let step = self.ray_spacing();
+        let phi = l.m.y.atan2(l.m.x);
+        let span = (l.radius / l.dist).asin();
+        // Slack so that rounding never drops a ray; extra rays are tested exactly anyway.
+        let lo = ((phi - span) / step - 1e-6).ceil() as i64;
+        let hi = ((phi + span) / step + 1e-6).floor() as i64;
+        if hi - lo + 1 >= n {
+            (0, n - 1)
+        } else {
+            (lo, hi)
+        }
     }
 
     /// Calls `f(ray, distance)` for every ray that hits the prepared obstacle within range.
     #[inline]
     fn for_each_hit(&self, l: &Local, mut f: impl FnMut(usize, f64)) {
         let n = self.num_rays as i64;
-        let step = self.ray_spacing();
-        let (lo, hi) = if l.dist <= l.radius {
-            (0, n - 1)
-        } else {
-            let phi = l.m.y.atan2(l.m.x);
-            let span = (l.radius / l.dist).asin();
-            // Slack so that rounding never drops a ray; extra rays are tested exactly anyway.
-            let lo = ((phi - span) / step - 1e-6).ceil() as i64;
-            let hi = ((phi + span) / step + 1e-6).floor() as i64;
-            if hi - lo + 1 >= n {
-                (0, n - 1)
-            } else {
-                (lo, hi)
-            }
-        };
+        let (lo, hi) = self.ray_interval(l);
         let range = self.range;
         for k in lo..=hi {
             let i = k.rem_euclid(n) as usize;
             let d = self.dirs[i];
             let t = match l.geom {
                 LocalGeom::Circle { r } => ray_circle_rel(l.m.x, l.m.y, d.x, d.y, r),
-                LocalGeom::Box { cu, su, ox, oy, hl, hw } => {
+                LocalGeom::Box {
+                    cu,
+                    su,
+                    ox,
+                    oy,
+                    hl,
+                    hw,
+                } => {
                     let dx = d.x * cu + d.y * su;
                     let dy = -d.x * su + d.y * cu;
                     ray_box_local(ox, oy, dx, dy, hl, hw)
@@ -363,8 +404,12 @@ mod tests {
         let h = PI / 2.0;
         let o = Vec2::new(3.0, -4.0);
         let mut out = [0f32; NUM_RAYS];
-        for (ray, offset) in [(0, Vec2::new(0.0, 10.0)), (60, Vec2::new(-10.0, 0.0)),
-                              (120, Vec2::new(0.0, -10.0)), (180, Vec2::new(10.0, 0.0))] {
+        for (ray, offset) in [
+            (0, Vec2::new(0.0, 10.0)),
+            (60, Vec2::new(-10.0, 0.0)),
+            (120, Vec2::new(0.0, -10.0)),
+            (180, Vec2::new(10.0, 0.0)),
+        ] {
             let cone = Obstacle::cone(1, o + offset);
             l.scan(o, h, &[cone], None, &mut out);
             let hits: Vec<usize> = (0..NUM_RAYS).filter(|&i| out[i] < 1.0).collect();
@@ -380,17 +425,40 @@ mod tests {
         // A cone 10 m ahead reads 9.80 m.
         let obs = [ego, Obstacle::cone(1, Vec2::new(15.0, 0.0))];
         l.scan(Vec2::new(5.0, 0.0), 0.0, &obs, Some(0), &mut out);
-        assert!((out[0] as f64 * 50.0 - 9.80).abs() < 1e-4, "{}", out[0] * 50.0);
+        assert!(
+            (out[0] as f64 * 50.0 - 9.80).abs() < 1e-4,
+            "{}",
+            out[0] * 50.0
+        );
         // A vehicle 15 m ahead reads 15 - L/2, for every class, at any heading of the ego.
-        for class in [VehicleClass::S, VehicleClass::M, VehicleClass::L, VehicleClass::XL] {
+        for class in [
+            VehicleClass::S,
+            VehicleClass::M,
+            VehicleClass::L,
+            VehicleClass::XL,
+        ] {
             for h in [0.0, 0.7, -2.0] {
                 let o = Vec2::new(-3.0, 8.0);
-                let obs = [Obstacle::vehicle(7, class, o + Vec2::from_angle(h) * 15.0, h)];
+                let obs = [Obstacle::vehicle(
+                    7,
+                    class,
+                    o + Vec2::from_angle(h) * 15.0,
+                    h,
+                )];
                 l.scan(o, h, &obs, None, &mut out);
                 let want = 15.0 - class.length() / 2.0;
-                assert!((out[0] as f64 * 50.0 - want).abs() < 1e-4, "{class:?} {}", out[0] * 50.0);
+                assert!(
+                    (out[0] as f64 * 50.0 - want).abs() < 1e-4,
+                    "{class:?} {}",
+                    out[0] * 50.0
+                );
                 // Behind: the same vehicle at 15 m behind reads 15 - L/2 on ray 120.
-                let obs = [Obstacle::vehicle(7, class, o - Vec2::from_angle(h) * 15.0, h)];
+                let obs = [Obstacle::vehicle(
+                    7,
+                    class,
+                    o - Vec2::from_angle(h) * 15.0,
+                    h,
+                )];
                 l.scan(o, h, &obs, None, &mut out);
                 assert!((out[120] as f64 * 50.0 - want).abs() < 1e-4);
             }
@@ -412,7 +480,10 @@ mod tests {
         let l = Lidar::metadrive();
         let mut out = [0f32; NUM_RAYS];
         // A cone behind a barrier is hidden on the rays the barrier covers.
-        let obs = [Obstacle::cone(1, Vec2::new(20.0, 0.0)), Obstacle::barrier(2, Vec2::new(10.0, 0.0), 0.0)];
+        let obs = [
+            Obstacle::cone(1, Vec2::new(20.0, 0.0)),
+            Obstacle::barrier(2, Vec2::new(10.0, 0.0), 0.0),
+        ];
         l.scan(Vec2::ZERO, 0.0, &obs, None, &mut out);
         assert!((out[0] as f64 * 50.0 - 9.85).abs() < 1e-4);
         // Origin inside the barrier: the barrier is not seen, the cone behind it is.
@@ -436,15 +507,28 @@ mod tests {
             // Dense near scenes and sparse far ones, some obstacles around the origin itself.
             let spread = if scene % 2 == 0 { 15.0 } else { 70.0 };
             let n = 1 + (rng.next_u64() % 20) as usize;
-            let obs: Vec<Obstacle> = (0..n).map(|k| random_obstacle(&mut rng, k as u32, spread)).collect();
+            let obs: Vec<Obstacle> = (0..n)
+                .map(|k| random_obstacle(&mut rng, k as u32, spread))
+                .collect();
             let origin = Vec2::new(rng.uniform(-3.0, 3.0), rng.uniform(-3.0, 3.0));
             let heading = rng.uniform(-4.0, 4.0);
             let exclude = if scene % 3 == 0 { Some(0) } else { None };
             l.scan(origin, heading, &obs, exclude, &mut fast);
             l.scan_brute_force(origin, heading, &obs, exclude, &mut slow);
             for i in 0..NUM_RAYS {
-                assert_eq!(fast[i] < 1.0, slow[i] < 1.0, "scene {scene} ray {i}: {} vs {}", fast[i], slow[i]);
-                assert!((fast[i] - slow[i]).abs() <= 2e-6, "scene {scene} ray {i}: {} vs {}", fast[i], slow[i]);
+                assert_eq!(
+                    fast[i] < 1.0,
+                    slow[i] < 1.0,
+                    "scene {scene} ray {i}: {} vs {}",
+                    fast[i],
+                    slow[i]
+                );
+                assert!(
+                    (fast[i] - slow[i]).abs() <= 2e-6,
+                    "scene {scene} ray {i}: {} vs {}",
+                    fast[i],
+                    slow[i]
+                );
                 hits += (fast[i] < 1.0) as usize;
             }
         }
@@ -478,7 +562,10 @@ mod tests {
         // A vehicle whose only part within 50 m is a corner between rays 0 and 1 is detected,
         // with no ray distance.
         let bearing = 0.75f64.to_radians();
-        let (hl, hw) = (VehicleClass::XL.length() / 2.0, VehicleClass::XL.width() / 2.0);
+        let (hl, hw) = (
+            VehicleClass::XL.length() / 2.0,
+            VehicleClass::XL.width() / 2.0,
+        );
         let h = bearing - (hw / hl).atan();
         let corner = Vec2::from_angle(bearing) * 49.95;
         let centre = corner + Vec2::new(hl, hw).rotate(h);
@@ -495,7 +582,9 @@ mod tests {
         let mut rng = Rng(42);
         let scenes: Vec<Vec<Obstacle>> = (0..64)
             .map(|_| {
-                let mut v: Vec<Obstacle> = (0..10).map(|k| random_obstacle(&mut rng, k + 1, 35.0)).collect();
+                let mut v: Vec<Obstacle> = (0..10)
+                    .map(|k| random_obstacle(&mut rng, k + 1, 35.0))
+                    .collect();
                 v.extend((0..5).map(|k| random_obstacle(&mut rng, k + 20, 150.0)));
                 v.push(Obstacle::vehicle(0, VehicleClass::Default, Vec2::ZERO, 0.3));
                 v
@@ -506,19 +595,107 @@ mod tests {
         let t0 = std::time::Instant::now();
         let mut acc = 0f32;
         for r in 0..reps {
-            l.scan(Vec2::ZERO, 0.3 + r as f64 * 1e-4, &scenes[r % scenes.len()], Some(0), &mut out);
+            l.scan(
+                Vec2::ZERO,
+                0.3 + r as f64 * 1e-4,
+                &scenes[r % scenes.len()],
+                Some(0),
+                &mut out,
+            );
             acc += out[r % NUM_RAYS];
         }
         let fast = t0.elapsed().as_secs_f64() / reps as f64;
         let t0 = std::time::Instant::now();
         for r in 0..reps / 20 {
-            l.scan_brute_force(Vec2::ZERO, 0.3, &scenes[r % scenes.len()], Some(0), &mut out);
+            l.scan_brute_force(
+                Vec2::ZERO,
+                0.3,
+                &scenes[r % scenes.len()],
+                Some(0),
+                &mut out,
+            );
             acc += out[r % NUM_RAYS];
         }
         let slow = t0.elapsed().as_secs_f64() / (reps / 20) as f64;
-        println!("lidar scan: {:.2} us fast, {:.1} us brute force (checksum {acc})", fast * 1e6, slow * 1e6);
+        let tests: usize = scenes
+            .iter()
+            .map(|sc| {
+                sc.iter()
+                    .filter(|o| o.id != 0)
+                    .filter_map(|o| l.prepare(Vec2::ZERO, 0.3f64.cos(), 0.3f64.sin(), o))
+                    .map(|p| {
+                        let (lo, hi) = l.ray_interval(&p);
+                        (hi - lo + 1) as usize
+                    })
+                    .sum::<usize>()
+            })
+            .sum();
+        println!(
+            "lidar scan, random scenes (10 obstacles within 35 m, 5 beyond range): {:.2} us fast \
+             ({:.0} ray tests a scan), {:.1} us brute force (checksum {acc})",
+            fast * 1e6,
+            tests as f64 / scenes.len() as f64,
+            slow * 1e6
+        );
+        // A MetaDrive-like scene: a wedge of 12 cones 25 m ahead, a broken-down car with its
+        // warning triangle, a barrier, 3 traffic cars, the ego.
+        let mut road: Vec<Obstacle> = (0..12)
+            .map(|k| {
+                Obstacle::cone(
+                    k + 1,
+                    Vec2::new(20.0 + 2.0 * k as f64, 7.0 - 0.3 * k.min(11 - k) as f64),
+                )
+            })
+            .collect();
+        road.push(Obstacle::vehicle(
+            20,
+            VehicleClass::M,
+            Vec2::new(40.0, 3.5),
+            0.0,
+        ));
+        road.push(Obstacle::warning(21, Vec2::new(30.0, 3.5)));
+        road.push(Obstacle::barrier(22, Vec2::new(45.0, 0.0), 0.0));
+        road.push(Obstacle::vehicle(
+            23,
+            VehicleClass::S,
+            Vec2::new(12.0, 0.0),
+            0.0,
+        ));
+        road.push(Obstacle::vehicle(
+            24,
+            VehicleClass::L,
+            Vec2::new(-15.0, 3.5),
+            0.0,
+        ));
+        road.push(Obstacle::vehicle(
+            25,
+            VehicleClass::XL,
+            Vec2::new(60.0, 7.0),
+            0.0,
+        ));
+        road.push(Obstacle::vehicle(0, VehicleClass::Default, Vec2::ZERO, 0.0));
+        let t0 = std::time::Instant::now();
+        for r in 0..reps {
+            l.scan(
+                Vec2::new(r as f64 * 1e-5, 0.0),
+                0.01,
+                &road,
+                Some(0),
+                &mut out,
+            );
+            acc += out[r % NUM_RAYS];
+        }
+        let road_t = t0.elapsed().as_secs_f64() / reps as f64;
+        println!(
+            "lidar scan, road scene (18 obstacles): {:.2} us (checksum {acc})",
+            road_t * 1e6
+        );
         if !cfg!(debug_assertions) {
-            assert!(fast < 10e-6, "a scan must cost well under 10 us, took {:.2} us", fast * 1e6);
+            assert!(
+                fast < 10e-6,
+                "a scan must cost well under 10 us, took {:.2} us",
+                fast * 1e6
+            );
         }
     }
 
@@ -529,7 +706,10 @@ mod tests {
     use serde_json::Value;
 
     fn fixture(name: &str) -> String {
-        let p = format!("{}/../../fixtures/metadrive/{name}", env!("CARGO_MANIFEST_DIR"));
+        let p = format!(
+            "{}/../../fixtures/metadrive/{name}",
+            env!("CARGO_MANIFEST_DIR")
+        );
         std::fs::read_to_string(&p).unwrap_or_else(|e| panic!("read {p}: {e}"))
     }
 
@@ -549,9 +729,17 @@ mod tests {
             let phase = (p - c).angle();
             let start = lane["start_phase"].as_f64().expect("start_phase");
             let angle = lane["angle"].as_f64().expect("angle");
-            let d = if lane["clockwise"].as_bool().expect("clockwise") { start - phase } else { phase - start };
+            let d = if lane["clockwise"].as_bool().expect("clockwise") {
+                start - phase
+            } else {
+                phase - start
+            };
             let d = d.rem_euclid(2.0 * PI);
-            let d = if d > PI + angle / 2.0 { d - 2.0 * PI } else { d };
+            let d = if d > PI + angle / 2.0 {
+                d - 2.0 * PI
+            } else {
+                d
+            };
             (0.0..=angle).contains(&d)
         } else {
             let (s, e) = (xy(&lane["start"]), xy(&lane["end"]));
@@ -587,7 +775,8 @@ mod tests {
     /// 240 rays with the recorded observation entries 19..259.
     #[test]
     fn matches_recorded_lidar() {
-        let maps: Value = serde_json::from_str(&fixture("safe_maps_seed1000-1049.json")).expect("maps json");
+        let maps: Value =
+            serde_json::from_str(&fixture("safe_maps_seed1000-1049.json")).expect("maps json");
         let l = Lidar::metadrive();
         let mut out = [0f32; NUM_RAYS];
         let mut tally = Tally::default();
@@ -601,20 +790,34 @@ mod tests {
             let mut next_id = 1u32;
             for o in map["objects"].as_array().expect("objects") {
                 let cls = o["cls"].as_str().expect("cls");
-                let ob = Obstacle::from_upstream(next_id, cls, xy(&o["position"]), o["heading"].as_f64().expect("heading"))
-                    .unwrap_or_else(|| panic!("unknown class {cls}"));
+                let ob = Obstacle::from_upstream(
+                    next_id,
+                    cls,
+                    xy(&o["position"]),
+                    o["heading"].as_f64().expect("heading"),
+                )
+                .unwrap_or_else(|| panic!("unknown class {cls}"));
                 statics.push(ob);
                 next_id += 1;
             }
             let mut groups: Vec<((String, String), Vec<Obstacle>)> = Vec::new();
             for g in map["traffic"].as_array().expect("traffic") {
-                let road = (g["trigger_road"][0].as_str().expect("road").to_string(),
-                            g["trigger_road"][1].as_str().expect("road").to_string());
+                let road = (
+                    g["trigger_road"][0].as_str().expect("road").to_string(),
+                    g["trigger_road"][1].as_str().expect("road").to_string(),
+                );
                 let mut vs = Vec::new();
                 for v in g["vehicles"].as_array().expect("vehicles") {
                     let cls = v["cls"].as_str().expect("cls");
-                    vs.push(Obstacle::from_upstream(next_id, cls, xy(&v["position"]), v["heading"].as_f64().expect("h"))
-                        .unwrap_or_else(|| panic!("unknown class {cls}")));
+                    vs.push(
+                        Obstacle::from_upstream(
+                            next_id,
+                            cls,
+                            xy(&v["position"]),
+                            v["heading"].as_f64().expect("h"),
+                        )
+                        .unwrap_or_else(|| panic!("unknown class {cls}")),
+                    );
                     next_id += 1;
                 }
                 groups.push((road, vs));
@@ -628,14 +831,22 @@ mod tests {
                 let t = st["t"].as_i64().expect("t");
                 for (gi, (road, _)) in groups.iter().enumerate() {
                     if first[gi].is_none()
-                        && lanes.iter().any(|ln| ln["index"][0] == road.0.as_str() && ln["index"][1] == road.1.as_str() && on_lane(p, ln))
+                        && lanes.iter().any(|ln| {
+                            ln["index"][0] == road.0.as_str()
+                                && ln["index"][1] == road.1.as_str()
+                                && on_lane(p, ln)
+                        })
                     {
                         first[gi] = Some(t);
                     }
                 }
             }
             let mut poses = vec![(-1i64, &traj["ego"], &traj["reset_obs"])];
-            poses.extend(steps.iter().map(|st| (st["t"].as_i64().expect("t"), &st["ego"], &st["obs"])));
+            poses.extend(
+                steps
+                    .iter()
+                    .map(|st| (st["t"].as_i64().expect("t"), &st["ego"], &st["obs"])),
+            );
             for (t, ego, obs) in poses {
                 let mut scene = statics.clone();
                 let mut moving = false;
@@ -683,15 +894,24 @@ mod tests {
         println!("{tally:#?}");
         worst.sort_by(|a, b| b.0.total_cmp(&a.0));
         for w in worst.iter().take(20) {
-            println!("seed {} t {} ray {}: recorded {:.3} m, ours {:.3} m", w.1, w.2, w.3, w.4, w.5);
+            println!(
+                "seed {} t {} ray {}: recorded {:.3} m, ours {:.3} m",
+                w.1, w.2, w.3, w.4, w.5
+            );
         }
         assert_eq!(tally.rays, 10 * 240 + 240 * 1969);
         // With all traffic parked, the scene is fully known: every ray agrees within 0.01.
         assert_eq!(tally.parked_within_001, tally.parked_rays, "{tally:?}");
-        assert!(tally.parked_within_2cm as f64 >= 0.99 * tally.parked_rays as f64, "{tally:?}");
+        assert!(
+            tally.parked_within_2cm as f64 >= 0.99 * tally.parked_rays as f64,
+            "{tally:?}"
+        );
         // With traffic moving, we never see an obstacle that was not there; recorded hits
         // nearer than ours are the moving cars, which this test does not simulate.
         assert_eq!(tally.farther, 0, "{tally:?}");
-        assert!(tally.within_001 as f64 >= 0.98 * tally.rays as f64, "{tally:?}");
+        assert!(
+            tally.within_001 as f64 >= 0.98 * tally.rays as f64,
+            "{tally:?}"
+        );
     }
 }
