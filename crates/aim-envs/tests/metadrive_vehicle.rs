@@ -9,7 +9,9 @@ use serde_json::Value;
 use std::path::PathBuf;
 
 fn fixture(name: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../fixtures/metadrive").join(name)
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../../fixtures/metadrive")
+        .join(name)
 }
 
 fn f(v: &Value) -> f64 {
@@ -41,10 +43,8 @@ fn replay() -> Drift {
         let d: Value = serde_json::from_str(line).expect("traj json");
         let seed = d["seed"].as_u64().expect("seed");
         let ego = &maps[seed.to_string()]["ego"];
-        let params = VehicleParams::ego_with_forces(
-            f(&ego["max_engine_force"]),
-            f(&ego["max_brake_force"]),
-        );
+        let params =
+            VehicleParams::ego_with_forces(f(&ego["max_engine_force"]), f(&ego["max_brake_force"]));
         let e0 = &d["ego"];
         let mut car = Vehicle::new(params, pair(&e0["position"]), f(&e0["heading"]));
         car.set_velocity(pair(&e0["velocity"]), Some(0.0));
@@ -101,8 +101,82 @@ fn open_loop_drift_against_metadrive_trajectories() {
             max[2]
         );
         for k in 0..3 {
-            assert!(mean[k] <= mean_tol[k], "horizon {h}: mean drift {mean:?} over {mean_tol:?}");
-            assert!(max[k] <= max_tol[k], "horizon {h}: max drift {max:?} over {max_tol:?}");
+            assert!(
+                mean[k] <= mean_tol[k],
+                "horizon {h}: mean drift {mean:?} over {mean_tol:?}"
+            );
+            assert!(
+                max[k] <= max_tol[k],
+                "horizon {h}: max drift {max:?} over {max_tol:?}"
+            );
         }
     }
+}
+
+/// One-step errors: before every step the car is put in the recorded state (position, heading,
+/// velocity; the yaw rate from the recorded heading change of the step before; the model's
+/// load-transfer states carry over), then stepped once and compared with the next record.
+/// Steps from below 1.5 km/h are left out: there Bullet's car jitters between 0.3 and 0.7 km/h
+/// under full brake, which the model does not reproduce (it stands still).
+#[test]
+fn one_step_errors_against_metadrive_trajectories() {
+    let maps: Value = serde_json::from_str(
+        &std::fs::read_to_string(fixture("safe_maps_seed1000-1049.json")).expect("map fixture"),
+    )
+    .expect("map json");
+    let text =
+        std::fs::read_to_string(fixture("ppo_expert_traj_seed1000-1009.jsonl")).expect("traj");
+    let (mut sv, mut sh, mut sp, mut n) = (0.0, 0.0, 0.0, 0usize);
+    let (mut max_v, mut max_h) = (0.0f64, 0.0f64);
+    for line in text.lines().filter(|l| !l.trim().is_empty()) {
+        let d: Value = serde_json::from_str(line).expect("traj json");
+        let seed = d["seed"].as_u64().expect("seed");
+        let ego = &maps[seed.to_string()]["ego"];
+        let params =
+            VehicleParams::ego_with_forces(f(&ego["max_engine_force"]), f(&ego["max_brake_force"]));
+        let mut states = vec![&d["ego"]];
+        let steps = d["steps"].as_array().expect("steps");
+        states.extend(steps.iter().map(|s| &s["ego"]));
+        let mut car = Vehicle::new(
+            params,
+            pair(&states[0]["position"]),
+            f(&states[0]["heading"]),
+        );
+        for (k, step) in steps.iter().enumerate() {
+            let g0 = states[k];
+            let g1 = states[k + 1];
+            let r = if k > 0 {
+                wrap(f(&g0["heading"]) - f(&states[k - 1]["heading"])) / 0.1
+            } else {
+                0.0
+            };
+            car.set_pose(pair(&g0["position"]), f(&g0["heading"]));
+            car.set_velocity(pair(&g0["velocity"]), Some(r));
+            car.step(pair(&step["action"]));
+            if f(&g0["speed_kmh"]) < 1.5 {
+                continue;
+            }
+            let s = car.state();
+            let dv = s.speed_kmh() - f(&g1["speed_kmh"]);
+            let dh = wrap(s.heading - f(&g1["heading"])).to_degrees();
+            let gp = pair(&g1["position"]);
+            let dp = (s.position[0] - gp[0]).hypot(s.position[1] - gp[1]);
+            sv += dv * dv;
+            sh += dh * dh;
+            sp += dp * dp;
+            max_v = max_v.max(dv.abs());
+            max_h = max_h.max(dh.abs());
+            n += 1;
+        }
+    }
+    let nf = n as f64;
+    let (rv, rh, rp) = ((sv / nf).sqrt(), (sh / nf).sqrt(), (sp / nf).sqrt());
+    println!(
+        "one step ({n} steps): rms |dv| {rv:.4} km/h (max {max_v:.3}), rms |dh| {rh:.4} deg \
+         (max {max_h:.3}), rms |dp| {rp:.4} m"
+    );
+    assert!(n > 1500);
+    assert!(rv < 0.1 && max_v < 1.0, "speed: rms {rv}, max {max_v}");
+    assert!(rh < 0.3 && max_h < 2.5, "heading: rms {rh}, max {max_h}");
+    assert!(rp < 0.01, "position: rms {rp}");
 }

@@ -17,9 +17,10 @@
 //!     stops the contact but at most the brake value (2.0 while coasting, `|throttle| * F_b` when
 //!     braking; a Bullet brake value is an impulse per physics step, so coasting decelerates
 //!     `4 * 2.0 / 0.02 / m` = 0.36 m/s^2 and braking `200 * F_b * |a| / m`);
-//!   - friction limit per wheel: when `(0.5 * forward)^2 + side^2` exceeds
+//!   - friction limit per wheel: when `(0.5 * forward)^2 + (side / 0.92)^2` exceeds
 //!     `(N * dt * friction)^2` both impulses are scaled down to it (Bullet's skid handling, with
-//!     its factor 0.5 on the forward impulse), `N` being the wheel's load;
+//!     its factor 0.5 on the forward impulse; the 0.92 is ours, see [`LATERAL_GRIP`]), `N`
+//!     being the wheel's load;
 //! - wheel loads with longitudinal and lateral load transfer driven by the accelerations through
 //!   a 0.1 s lag (the suspension): this yields Bullet's braking curve (linear to about 8 m/s^2,
 //!   then rising at about a third of the slope, higher on the first step of a hard brake) and the
@@ -33,8 +34,13 @@
 //! turns left. Units: metres, seconds, kilograms, newtons, radians (km/h only where named).
 //!
 //! Measured against the recorded MetaDrive trajectories
-//! (`fixtures/metadrive/ppo_expert_traj_seed1000-1009.jsonl`, actions replayed open loop):
-//! see the integration test `tests/metadrive_vehicle.rs` for the drift figures.
+//! (`fixtures/metadrive/ppo_expert_traj_seed1000-1009.jsonl`, the PPO expert's actions replayed
+//! open loop from the reset state, integration test `tests/metadrive_vehicle.rs`), mean (max)
+//! drift over the 10 seeds: after 10 steps 0.00 km/h, 0.01 deg, 0.001 m; after 50 steps
+//! 0.00 km/h, 0.02 (0.06) deg, 0.02 (0.05) m; after 100 steps 0.20 (0.67) km/h, 0.44 (1.1) deg,
+//! 0.17 (0.38) m; after 200 steps (9 seeds) 0.82 (2.1) km/h, 1.0 (2.2) deg, 1.3 (3.1) m.
+//! Not modelled: Bullet's jitter of a car held by full brake at rest (it reads 0.3 to 0.7 km/h,
+//! ours stands still), pitch and roll as motions, bumps from objects driven through.
 
 use super::geometry::VehicleClass;
 
@@ -59,6 +65,11 @@ pub const YAW_INERTIA_FACTOR: f64 = 1.2;
 pub const LOAD_TRANSFER_TAU: f64 = 0.1;
 /// Bullet's forward-impulse weight in the friction limit (`fwdFactor` in `updateFriction`).
 const FORWARD_FRICTION_FACTOR: f64 = 0.5;
+/// Share of the friction limit available sideways (calibrated: with the full limit the lateral
+/// acceleration saturates at `friction * g`, 8.8 m/s^2 for the ego, above the 7 to 8.5 m/s^2
+/// measured in MetaDrive; 0.92 puts it near 8.0). The recorded trajectories never reach the
+/// limit, so they do not constrain this value.
+pub const LATERAL_GRIP: f64 = 0.92;
 
 /// The physical parameters of one vehicle.
 #[derive(Clone, Debug, PartialEq)]
@@ -178,7 +189,11 @@ impl VehicleParams {
     /// L 450-650 / 60-120, XL 500-700 / 50-100).
     pub fn for_class(class: VehicleClass, u: f64) -> Self {
         let c = class_constants(class);
-        let u = if u.is_finite() { u.clamp(0.0, 1.0) } else { 0.5 };
+        let u = if u.is_finite() {
+            u.clamp(0.0, 1.0)
+        } else {
+            0.5
+        };
         VehicleParams {
             class,
             length: class.length(),
@@ -237,7 +252,8 @@ impl VehicleParams {
 
     /// Yaw moment of inertia used by the model, in kg m^2.
     pub fn yaw_inertia(&self) -> f64 {
-        self.mass * (self.length * self.length + self.width * self.width) / 12.0 * YAW_INERTIA_FACTOR
+        self.mass * (self.length * self.length + self.width * self.width) / 12.0
+            * YAW_INERTIA_FACTOR
     }
 
     /// Maximum speed in m/s.
@@ -288,7 +304,10 @@ impl VehicleState {
     /// Velocity in the vehicle frame: (forward, left), in m/s.
     pub fn body_velocity(&self) -> [f64; 2] {
         let (s, c) = self.heading.sin_cos();
-        [c * self.velocity[0] + s * self.velocity[1], -s * self.velocity[0] + c * self.velocity[1]]
+        [
+            c * self.velocity[0] + s * self.velocity[1],
+            -s * self.velocity[0] + c * self.velocity[1],
+        ]
     }
 
     /// The observation's entry 7 before clipping: the unsigned yaw change over the last step
@@ -397,6 +416,20 @@ fn wrap_angle(a: f64) -> f64 {
     }
 }
 
+/// `(sin x, cos x)`; a Taylor series for the small angles a heading moves in one physics step
+/// (error below 1e-12 under 0.1 rad), the library call otherwise.
+#[inline]
+fn small_sin_cos(x: f64) -> (f64, f64) {
+    if x.abs() < 0.1 {
+        let x2 = x * x;
+        let sin = x * (1.0 - x2 / 6.0 * (1.0 - x2 / 20.0 * (1.0 - x2 / 42.0)));
+        let cos = 1.0 - x2 / 2.0 * (1.0 - x2 / 12.0 * (1.0 - x2 / 30.0 * (1.0 - x2 / 56.0)));
+        (sin, cos)
+    } else {
+        x.sin_cos()
+    }
+}
+
 /// What the wheels do during one env step.
 enum Drive {
     /// Engine impulse per wheel per physics step, N s.
@@ -445,10 +478,22 @@ impl Vehicle {
     /// negative values count as 0). Yaw rate, steering, load transfer and the last heading change
     /// are cleared.
     pub fn reset(&mut self, position: [f64; 2], heading: f64, speed: f64) {
-        let heading = if heading.is_finite() { wrap_angle(heading) } else { 0.0 };
-        let speed = if speed.is_finite() { speed.max(0.0) } else { 0.0 };
+        let heading = if heading.is_finite() {
+            wrap_angle(heading)
+        } else {
+            0.0
+        };
+        let speed = if speed.is_finite() {
+            speed.max(0.0)
+        } else {
+            0.0
+        };
         let (s, c) = heading.sin_cos();
-        let position = if position.iter().all(|x| x.is_finite()) { position } else { [0.0; 2] };
+        let position = if position.iter().all(|x| x.is_finite()) {
+            position
+        } else {
+            [0.0; 2]
+        };
         self.state = VehicleState {
             position,
             heading,
@@ -570,21 +615,22 @@ impl Vehicle {
         let mut q_long = self.load_long;
         let mut q_lat = self.load_lat;
 
+        // cos and sin of the heading, advanced by small rotations between physics steps.
+        let (mut s_psi, mut c_psi) = psi.sin_cos();
         for _ in 0..SUBSTEPS {
-            let (s, c) = psi.sin_cos();
+            let (s, c) = (s_psi, c_psi);
             let r_before = r;
             let u = c * vx + s * vy;
             let w = -s * vx + c * vy;
 
             // Wheel loads (N): left (+y) wheels lose load when accelerating to the left.
-            let nf = k.static_front + k.long_front * q_long;
-            let nr = k.static_rear - k.long_rear * q_long;
-            let loads = [
-                nf - k.lat_front * q_lat,
-                nf + k.lat_front * q_lat,
-                nr - k.lat_rear * q_lat,
-                nr + k.lat_rear * q_lat,
-            ];
+            // Transfers are bounded so that no wheel carries a negative load and the total stays
+            // the car's weight.
+            let nf = (k.static_front + k.long_front * q_long).clamp(0.0, 2.0 * k.static_front);
+            let nr = (k.static_rear - k.long_rear * q_long).clamp(0.0, 2.0 * k.static_rear);
+            let tf = (k.lat_front * q_lat).clamp(-nf, nf);
+            let tr = (k.lat_rear * q_lat).clamp(-nr, nr);
+            let loads = [nf - tf, nf + tf, nr - tr, nr + tr];
 
             let (mut du, mut dw, mut dr) = (0.0, 0.0, 0.0);
             for i in 0..4 {
@@ -595,9 +641,23 @@ impl Vehicle {
                 let vcx = u - r * yw;
                 let vcy = w + r * xw;
                 let (fx, fy, cn, cf, side_gain, fwd_jac) = if front {
-                    (cd, sd, front_cn[i], front_cf[i], front_side_gain[i], front_fwd_jac[i])
+                    (
+                        cd,
+                        sd,
+                        front_cn[i],
+                        front_cf[i],
+                        front_side_gain[i],
+                        front_fwd_jac[i],
+                    )
                 } else {
-                    (1.0, 0.0, k.rear_cn, k.rear_cf[i - 2], k.rear_side_gain, k.rear_fwd_jac)
+                    (
+                        1.0,
+                        0.0,
+                        k.rear_cn,
+                        k.rear_cf[i - 2],
+                        k.rear_side_gain,
+                        k.rear_fwd_jac,
+                    )
                 };
                 // Side direction n = (-fy, fx).
                 let v_side = -fy * vcx + fx * vcy;
@@ -611,7 +671,8 @@ impl Vehicle {
                 };
                 let max_imp = loads[i].max(0.0) * mu_dt;
                 let x = FORWARD_FRICTION_FACTOR * fwd;
-                let sq = x * x + side * side;
+                let y = side * (1.0 / LATERAL_GRIP);
+                let sq = x * x + y * y;
                 if sq > max_imp * max_imp {
                     let f = max_imp / sq.sqrt();
                     fwd *= f;
@@ -625,7 +686,7 @@ impl Vehicle {
             let ax = du * k.inv_mass / PHYSICS_DT;
             let ay = dw * k.inv_mass / PHYSICS_DT;
             q_long += (-ax - q_long) * k.load_alpha;
-            q_lat += (ay + u * r - q_lat) * k.load_alpha;
+            q_lat += (ay - q_lat) * k.load_alpha;
 
             let u = u + du * k.inv_mass;
             let w = w + dw * k.inv_mass;
@@ -634,7 +695,10 @@ impl Vehicle {
             // Pose advances with the previous physics step's velocity.
             pos[0] += lag_v[0] * PHYSICS_DT;
             pos[1] += lag_v[1] * PHYSICS_DT;
-            psi += lag_r * PHYSICS_DT;
+            let d_psi = lag_r * PHYSICS_DT;
+            psi += d_psi;
+            let (sd, cd) = small_sin_cos(d_psi);
+            (s_psi, c_psi) = (s * cd + c * sd, c * cd - s * sd);
             lag_v = [vx, vy];
             lag_r = r_before;
             vx = c * u - s * w;
@@ -653,5 +717,422 @@ impl Vehicle {
         self.lagged_yaw_rate = lag_r;
         self.load_long = q_long;
         self.load_lat = q_lat;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The ego with F_e = 800, F_b = 130 (u = 0.5), at rest at the origin heading +x.
+    fn ego() -> Vehicle {
+        Vehicle::new(VehicleParams::ego(0.5), [0.0, 0.0], 0.0)
+    }
+
+    fn ego_at(speed_kmh: f64, brake_force: f64) -> Vehicle {
+        let mut v = Vehicle::new(
+            VehicleParams::ego(0.5).with_forces(800.0, brake_force),
+            [0.0; 2],
+            0.0,
+        );
+        v.reset([0.0, 0.0], 0.0, speed_kmh / 3.6);
+        v
+    }
+
+    fn within(x: f64, target: f64, rel: f64) -> bool {
+        (x - target).abs() <= rel * target.abs()
+    }
+
+    #[test]
+    fn params_match_upstream() {
+        let e = VehicleParams::ego(0.25);
+        assert_eq!(e.class, VehicleClass::Default);
+        assert_eq!((e.length, e.width, e.mass), (4.515, 1.852, 1100.0));
+        assert!((e.wheelbase() - 2.46894).abs() < 1e-9);
+        assert!((e.max_steer - 40f64.to_radians()).abs() < 1e-12);
+        assert!((e.max_engine_force - 775.0).abs() < 1e-9);
+        assert!((e.max_brake_force - 105.0).abs() < 1e-9);
+        assert_eq!(e.max_speed_kmh, 80.0);
+        let lengths: Vec<f64> = [
+            VehicleClass::S,
+            VehicleClass::M,
+            VehicleClass::L,
+            VehicleClass::XL,
+        ]
+        .iter()
+        .map(|&c| VehicleParams::for_class(c, 0.0).length)
+        .collect();
+        assert_eq!(lengths, vec![4.3, 4.6, 4.87, 5.74]);
+        let s = VehicleParams::traffic_from_engine_force(VehicleClass::S, 385.79);
+        assert_eq!(s.mass, 800.0);
+        assert!((s.max_engine_force - 385.79).abs() < 1e-9);
+        let u = (385.79 - 350.0) / 200.0;
+        assert!((s.max_brake_force - (35.0 + 45.0 * u)).abs() < 1e-9);
+        let xl = VehicleParams::for_class(VehicleClass::XL, 1.0);
+        assert_eq!(
+            (xl.max_engine_force, xl.max_brake_force, xl.mass),
+            (700.0, 100.0, 1600.0)
+        );
+        assert!((xl.max_steer - 35f64.to_radians()).abs() < 1e-12);
+        // Out-of-range u is clamped, forces given explicitly override.
+        assert_eq!(VehicleParams::ego(7.0).max_engine_force, 850.0);
+        let f = VehicleParams::ego_with_forces(837.28, 167.28);
+        assert_eq!((f.max_engine_force, f.max_brake_force), (837.28, 167.28));
+        assert_eq!(
+            VehicleParams::ego(0.0)
+                .with_forces(f64::NAN, -1.0)
+                .max_engine_force,
+            750.0
+        );
+    }
+
+    #[test]
+    fn first_step_from_rest_matches_metadrive_record() {
+        // Seed 1000 of the PPO-expert fixture: ego F_e = 837.28..., first action.
+        let p = VehicleParams::ego_with_forces(837.2841796875, 167.28419494628906);
+        let mut v = Vehicle::new(p, [5.0, 0.0], 0.0);
+        v.step([-0.02840815857052803, 1.0]);
+        let s = v.state();
+        assert!(
+            (s.speed_kmh() - 1.0960099832922607).abs() < 1e-4,
+            "{}",
+            s.speed_kmh()
+        );
+        assert!(
+            (s.position[0] - 5.0073065757751465).abs() < 2e-4,
+            "{:?}",
+            s.position
+        );
+        assert!(
+            (s.heading - -4.154531300493147e-05).abs() < 2e-5,
+            "{}",
+            s.heading
+        );
+        assert!(s.position[1] < 0.0 && s.velocity[1] < 0.0);
+        assert_eq!(s.steering, -0.02840815857052803);
+    }
+
+    #[test]
+    fn full_throttle_adds_about_one_kmh_per_step() {
+        let mut v = ego();
+        let mut last = 0.0;
+        for _ in 0..20 {
+            v.step([0.0, 1.0]);
+            let dv = v.state().speed_kmh() - last;
+            last = v.state().speed_kmh();
+            // 4 F_e / m per second, 0.1 s per step.
+            let expected = 4.0 * 800.0 / 1100.0 * STEP_DT * 3.6;
+            assert!(within(dv, expected, 0.01), "{dv} vs {expected}");
+            assert!(within(dv, 1.0, 0.1));
+        }
+        // Half throttle: half the acceleration.
+        let mut h = ego_at(30.0, 130.0);
+        h.step([0.0, 0.5]);
+        assert!(within(
+            h.state().speed_kmh() - 30.0,
+            0.5 * 4.0 * 800.0 / 1100.0 * 0.36,
+            0.01
+        ));
+    }
+
+    #[test]
+    fn zero_to_eighty_and_top_speed() {
+        let mut v = ego();
+        let mut steps = 0;
+        while v.state().speed_kmh() < 80.0 {
+            v.step([0.0, 1.0]);
+            steps += 1;
+            assert!(steps < 200);
+        }
+        let t = steps as f64 * STEP_DT;
+        assert!(within(t, 8.0, 0.1), "0-80 km/h in {t} s");
+        let mut top = 0.0f64;
+        for _ in 0..300 {
+            v.step([0.0, 1.0]);
+            top = top.max(v.state().speed_kmh());
+        }
+        // The engine is cut above 80 km/h, so the speed saws just above it.
+        assert!(top > 80.0 && top < 81.5, "top speed {top}");
+        assert!(v.state().speed_kmh() > 79.0);
+    }
+
+    #[test]
+    fn coasting_decelerates_036() {
+        let mut v = ego_at(60.0, 130.0);
+        for _ in 0..10 {
+            v.step([0.0, 0.0]);
+        }
+        let a = (60.0 - v.state().speed_kmh()) / 3.6 / 1.0;
+        assert!(within(a, 0.36, 0.1), "coasting {a} m/s^2");
+        // The engine cut above max speed coasts the same way.
+        let mut f = ego_at(85.0, 130.0);
+        f.step([0.0, 1.0]);
+        assert!(within(
+            (85.0 - f.state().speed_kmh()) / 3.6 / STEP_DT,
+            0.36,
+            0.1
+        ));
+    }
+
+    #[test]
+    fn braking_curve_from_60_kmh() {
+        // Spec figures (measured with F_b of about 90): mean deceleration from 60 km/h, here
+        // measured until the speed has halved.
+        for (brake, target) in [
+            (0.1, 1.6),
+            (0.25, 4.1),
+            (0.5, 8.1),
+            (0.75, 9.7),
+            (1.0, 11.2),
+        ] {
+            let mut v = ego_at(60.0, 90.0);
+            let mut steps = 0;
+            while v.state().speed_kmh() > 30.0 {
+                v.step([0.0, -brake]);
+                steps += 1;
+                assert!(steps < 200);
+            }
+            let a = (60.0 - v.state().speed_kmh()) / 3.6 / (steps as f64 * STEP_DT);
+            assert!(within(a, target, 0.1), "brake {brake}: {a} vs {target}");
+        }
+    }
+
+    #[test]
+    fn no_reverse_and_clean_actions() {
+        let mut v = ego_at(10.0, 130.0);
+        for _ in 0..50 {
+            v.step([0.0, -1.0]);
+            assert!(v.state().body_velocity()[0] > -0.05);
+        }
+        assert!(v.state().speed_kmh() < 0.2, "{}", v.state().speed_kmh());
+        let start = v.state().position;
+        for _ in 0..20 {
+            v.step([0.0, -1.0]);
+        }
+        assert!((v.state().position[0] - start[0]).abs() < 0.05);
+        // Clipping and NaN.
+        let mut a = ego_at(30.0, 130.0);
+        let mut b = ego_at(30.0, 130.0);
+        a.step([5.0, 3.0]);
+        b.step([1.0, 1.0]);
+        assert_eq!(a.state(), b.state());
+        let mut c = ego_at(30.0, 130.0);
+        let mut d = ego_at(30.0, 130.0);
+        c.step([f64::NAN, f64::NAN]);
+        d.step([0.0, 0.0]);
+        assert_eq!(c.state(), d.state());
+        assert_eq!(c.state().steering, 0.0);
+        assert_eq!(c.state().throttle_brake, 0.0);
+    }
+
+    /// Hold `steer` for `steps` steps from `v0_kmh`, coasting; return the vehicle.
+    fn hold(v0_kmh: f64, steer: f64, steps: usize) -> Vehicle {
+        let mut v = ego_at(v0_kmh, 130.0);
+        for _ in 0..steps {
+            v.step([steer, 0.0]);
+        }
+        v
+    }
+
+    fn kinematic_yaw_rate(p: &VehicleParams, speed: f64, steer: f64) -> f64 {
+        let d = steer * p.max_steer;
+        let l = p.wheelbase();
+        let beta = (p.rear_axle / l * d.tan()).atan();
+        speed * beta.cos() * d.tan() / l
+    }
+
+    #[test]
+    fn kinematic_bicycle_at_low_lateral_acceleration() {
+        let mut checked = 0;
+        for v0 in [10.0, 20.0, 30.0, 50.0, 70.0] {
+            for steer in [-0.3, -0.05, 0.02, 0.05, 0.1, 0.2, 0.3, 0.5] {
+                let v = hold(v0, steer, 20);
+                let s = v.state();
+                let rk = kinematic_yaw_rate(v.params(), s.speed(), steer);
+                if (s.speed() * rk).abs() > 5.0 {
+                    continue;
+                }
+                checked += 1;
+                assert!(
+                    within(s.yaw_rate, rk, 0.05),
+                    "v0 {v0} steer {steer}: {} vs {rk}",
+                    s.yaw_rate
+                );
+                // The per-step heading change agrees too.
+                assert!(within(s.heading_change / STEP_DT, rk, 0.05));
+            }
+        }
+        assert!(checked >= 30);
+    }
+
+    #[test]
+    fn lateral_acceleration_saturates_and_sheds_speed() {
+        let mut peak = 0.0f64;
+        for v0 in [50.0, 60.0, 70.0, 80.0] {
+            for steer in [0.3, 0.5, 1.0] {
+                let mut v = ego_at(v0, 130.0);
+                let mut peak_here = 0.0f64;
+                for k in 0..30 {
+                    // Lateral acceleration: speed times the turn rate of the velocity vector.
+                    let before = v.state().velocity;
+                    v.step([steer, 0.0]);
+                    let s = v.state();
+                    let turn = (before[0] * s.velocity[1] - before[1] * s.velocity[0])
+                        .atan2(before[0] * s.velocity[0] + before[1] * s.velocity[1]);
+                    if k >= 3 {
+                        peak_here = peak_here.max(s.speed() * turn / STEP_DT);
+                    }
+                }
+                assert!(
+                    peak_here > 6.0 && peak_here < 8.5,
+                    "v0 {v0} steer {steer}: {peak_here}"
+                );
+                peak = peak.max(peak_here);
+                // Hard turns shed far more speed than coasting straight (0.36 m/s^2 * 3 s).
+                let lost = v0 - v.state().speed_kmh();
+                assert!(
+                    lost > 3.0 * 3.0 * 0.36 * 3.6,
+                    "v0 {v0} steer {steer}: lost {lost} km/h"
+                );
+            }
+        }
+        assert!(
+            (7.0..=8.5).contains(&peak),
+            "peak lateral acceleration {peak}"
+        );
+    }
+
+    #[test]
+    fn yaw_rate_lags_the_steering() {
+        for v0 in [20.0, 40.0, 60.0] {
+            let mut v = ego_at(v0, 130.0);
+            let mut per_step = Vec::new();
+            for _ in 0..20 {
+                v.step([0.05, 0.0]);
+                per_step.push(v.state().heading_change / STEP_DT / v.state().speed());
+            }
+            let fin = per_step[19];
+            // Far from the final value after one step, there after 3 to 4 (0.3 to 0.4 s).
+            assert!(per_step[0] / fin < 0.5, "{per_step:?}");
+            assert!(per_step[1] / fin < 0.95, "{per_step:?}");
+            assert!(per_step[3] / fin > 0.95, "{per_step:?}");
+        }
+    }
+
+    #[test]
+    fn observation_helpers() {
+        let mut v = ego_at(36.0, 130.0);
+        v.step([0.3, 0.0]);
+        let s = v.state().clone();
+        assert!((s.wheel_angle - 0.3 * 40f64.to_radians()).abs() < 1e-12);
+        assert_eq!(s.steering, 0.3);
+        assert!(s.heading_change > 0.0);
+        assert!((s.yaw_change_obs() - s.heading_change / 0.1).abs() < 1e-9);
+        assert!((s.speed_kmh() - s.speed() * 3.6).abs() < 1e-12);
+        let [c, sn] = s.heading_dir();
+        assert!((c - s.heading.cos()).abs() < 1e-12 && (sn - s.heading.sin()).abs() < 1e-12);
+        // Heading wraps across pi.
+        let mut w = Vehicle::new(
+            VehicleParams::ego(0.5),
+            [0.0; 2],
+            std::f64::consts::PI - 0.001,
+        );
+        w.reset([0.0; 2], std::f64::consts::PI - 0.001, 10.0);
+        for _ in 0..10 {
+            w.step([0.5, 0.0]);
+        }
+        let h = w.state().heading;
+        assert!(h < 0.0 && h > -std::f64::consts::PI, "{h}");
+        assert!(w.state().heading_change > 0.0 && w.state().heading_change < 0.2);
+    }
+
+    #[test]
+    fn set_state_and_impulses() {
+        let mut v = ego();
+        v.reset([10.0, -3.5], 0.5, 10.0);
+        let s = v.state();
+        assert_eq!(s.position, [10.0, -3.5]);
+        assert!((s.speed() - 10.0).abs() < 1e-12);
+        assert!((s.velocity[1] / s.velocity[0] - 0.5f64.tan()).abs() < 1e-12);
+        v.set_velocity([0.0, 2.0], Some(0.1));
+        assert_eq!(v.state().velocity, [0.0, 2.0]);
+        assert_eq!(v.state().yaw_rate, 0.1);
+        v.set_pose([1.0, 2.0], 4.0);
+        assert_eq!(v.state().position, [1.0, 2.0]);
+        assert!((v.state().heading - (4.0 - 2.0 * std::f64::consts::PI)).abs() < 1e-12);
+        v.translate([0.5, -0.5]);
+        assert_eq!(v.state().position, [1.5, 1.5]);
+        // An impulse through the centre changes only the velocity.
+        v.set_velocity([0.0, 0.0], Some(0.0));
+        v.apply_impulse([1100.0, 0.0], [1.5, 1.5]);
+        assert!((v.state().velocity[0] - 1.0).abs() < 1e-12);
+        assert_eq!(v.state().yaw_rate, 0.0);
+        // Off the centre it also spins the car: a push to +x at a point to the left turns it
+        // clockwise.
+        v.apply_impulse([100.0, 0.0], [1.5, 2.5]);
+        assert!(v.state().yaw_rate < 0.0);
+        // Bad input is ignored.
+        let before = v.state().clone();
+        v.apply_impulse([f64::NAN, 0.0], [0.0, 0.0]);
+        v.translate([f64::INFINITY, 0.0]);
+        v.set_velocity([f64::NAN, 1.0], Some(f64::NAN));
+        assert_eq!(v.state(), &before);
+        // After a step the pushed car carries on moving.
+        v.step([0.0, 0.0]);
+        assert!(v.state().position[0] > 1.5);
+    }
+
+    #[test]
+    fn traffic_classes_drive() {
+        for class in [
+            VehicleClass::S,
+            VehicleClass::M,
+            VehicleClass::L,
+            VehicleClass::XL,
+        ] {
+            let p = VehicleParams::for_class(class, 0.5);
+            let expected = 4.0 * p.max_engine_force / p.mass * 0.36;
+            let mut v = Vehicle::new(p, [0.0; 2], 0.0);
+            for _ in 0..30 {
+                v.step([0.0, 1.0]);
+            }
+            assert!(
+                within(v.state().speed_kmh(), 30.0 * expected, 0.01),
+                "{class:?}"
+            );
+            for _ in 0..30 {
+                v.step([0.3, 0.0]);
+            }
+            assert!(v.state().heading > 0.3, "{class:?}");
+            assert!(v.state().speed_kmh() > 5.0);
+        }
+    }
+
+    /// Cost of one env step; run with `--ignored --nocapture` in release mode.
+    #[test]
+    #[ignore]
+    fn step_cost() {
+        let mut cars: Vec<Vehicle> = (0..8)
+            .map(|i| {
+                let mut v = Vehicle::new(VehicleParams::ego(0.5), [0.0, 3.5 * i as f64], 0.0);
+                v.reset([0.0, 3.5 * i as f64], 0.0, 10.0);
+                v
+            })
+            .collect();
+        let n = 250_000;
+        let t = std::time::Instant::now();
+        for k in 0..n {
+            let a = [
+                ((k % 17) as f64 / 8.0 - 1.0) * 0.3,
+                ((k % 23) as f64 / 11.0 - 1.0),
+            ];
+            for c in cars.iter_mut() {
+                c.step(a);
+            }
+        }
+        let dt = t.elapsed().as_secs_f64();
+        let per = dt / (n as f64 * cars.len() as f64);
+        println!("vehicle step: {:.1} ns", per * 1e9);
+        assert!(cars.iter().all(|c| c.state().position[0].is_finite()));
     }
 }
