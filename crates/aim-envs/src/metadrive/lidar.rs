@@ -23,16 +23,27 @@
 //! A scan works in the ego's frame with a table of ray directions, culls obstacles farther than
 //! `range` plus their bounding radius, and tests each remaining obstacle only against the rays in
 //! the angular interval its bounding circle subtends. That is exact (the brute-force
-//! [`Lidar::scan_brute_force`] agrees, see the tests) and costs about 0.5 to 1 microsecond for ten
-//! obstacles within range.
+//! [`Lidar::scan_brute_force`] agrees, see the tests). Measured in release on this project's
+//! 2-core machine: 1.0 us for a road-like scene of 18 obstacles (12 cones, a car with its warning
+//! triangle, a barrier, 4 cars), 1.7 us for random scenes of 10 obstacles within 35 m plus 5
+//! beyond range (77 ray tests a scan), against about 60 us for the brute force.
 //!
 //! # Agreement with the real simulator
 //!
 //! Checked ray by ray against the recorded trajectories of the PPO expert on seeds 1000 to 1009
-//! (test `matches_recorded_lidar`): with the map fixture's objects and the traffic that is still
-//! parked, every ray of a scene without moving traffic agrees within 0.01 (0.5 m), and 99% within
-//! 0.02 m. Bullet reports a hit once the ray is within about 1 cm of a shape, so recorded distances
-//! are 0 to 1 cm shorter than the exact ones here (cones: median 3 mm).
+//! (test `matches_recorded_lidar`, 1979 scans, 474,960 rays), with the map fixture's objects and
+//! the traffic vehicles until they are triggered (moving traffic is not simulated there):
+//! - scenes with all traffic parked (48,720 rays): every ray within 0.01 (0.5 m) of the recorded
+//!   value, 99.98% within 2 cm;
+//! - all scenes: 98.6% within 0.01; no ray reads farther than recorded (we never see an obstacle
+//!   that was not there); the other 1.4% read nearer in the recording, the moving cars.
+//! - recorded minus ours, per kind of obstacle hit: cones (4,424 rays) median -2.9 mm, 5th
+//!   percentile -1.1 cm; warning triangles (4,968) median +0.3 mm, 5th to 95th percentile -1.1 to
+//!   +0.8 cm; barriers (105) median -0.1 mm; parked vehicles (56) median -6 mm, all within 6.4 cm.
+//!
+//! Bullet reports a hit once the ray is within about 1 cm of a shape (its convex cast stops at a
+//! squared distance of 1e-4), so recorded distances run 0 to 1 cm shorter than the exact ones
+//! here, more at grazing incidence.
 
 use super::geometry::{ray_box_local, ray_circle_rel, Obstacle, ObstacleId, Shape, Vec2};
 
@@ -360,7 +371,7 @@ impl Lidar {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::metadrive::geometry::VehicleClass;
+    use crate::metadrive::geometry::{ObstacleKind, VehicleClass};
     use std::f64::consts::PI;
 
     /// SplitMix64, for reproducible random scenes.
@@ -780,6 +791,7 @@ mod tests {
         let l = Lidar::metadrive();
         let mut out = [0f32; NUM_RAYS];
         let mut tally = Tally::default();
+        let mut per_kind: std::collections::BTreeMap<&str, Vec<f64>> = Default::default();
         let mut worst: Vec<(f32, u64, i64, usize, f32, f32)> = Vec::new();
         for line in fixture("ppo_expert_traj_seed1000-1009.jsonl").lines() {
             let traj: Value = serde_json::from_str(line).expect("trajectory json");
@@ -876,6 +888,25 @@ mod tests {
                         tally.parked_within_001 += ok as usize;
                         tally.parked_within_2cm += tight as usize;
                     }
+                    if ok && out[i] < 1.0 {
+                        // Which obstacle our ray hit first, for the per-kind error figures.
+                        let dir = Vec2::from_angle(heading + l.ray_angle(i));
+                        let owner = scene
+                            .iter()
+                            .filter_map(|o| {
+                                o.lidar_shape().ray_hit(origin, dir).map(|t| (t, o.kind))
+                            })
+                            .min_by(|a, b| a.0.total_cmp(&b.0));
+                        if let Some((_, kind)) = owner {
+                            let key = match kind {
+                                ObstacleKind::Vehicle(_) => "vehicle",
+                                ObstacleKind::TrafficCone => "cone",
+                                ObstacleKind::TrafficWarning => "warning",
+                                ObstacleKind::TrafficBarrier => "barrier",
+                            };
+                            per_kind.entry(key).or_default().push(d as f64 * 50.0);
+                        }
+                    }
                     if !ok {
                         if d > 0.0 {
                             tally.farther += 1;
@@ -892,6 +923,19 @@ mod tests {
             }
         }
         println!("{tally:#?}");
+        for (kind, errs) in per_kind.iter_mut() {
+            errs.sort_by(|a, b| a.total_cmp(b));
+            let q = |p: f64| errs[((errs.len() - 1) as f64 * p).round() as usize];
+            println!(
+                "lidar oracle, {kind}: {} rays, recorded - ours (m): min {:.4} p5 {:.4} median {:.4} p95 {:.4} max {:.4}",
+                errs.len(),
+                q(0.0),
+                q(0.05),
+                q(0.5),
+                q(0.95),
+                q(1.0)
+            );
+        }
         worst.sort_by(|a, b| b.0.total_cmp(&a.0));
         for w in worst.iter().take(20) {
             println!(
