@@ -9,7 +9,10 @@ use aim_envs::metadrive::random_state::{hash_seed, int_list_from_bigint, RandomS
 use serde_json::Value;
 
 fn fixture(name: &str) -> Value {
-    let path = format!("{}/../../fixtures/metadrive/{name}", env!("CARGO_MANIFEST_DIR"));
+    let path = format!(
+        "{}/../../fixtures/metadrive/{name}",
+        env!("CARGO_MANIFEST_DIR")
+    );
     let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{path}: {e}"));
     serde_json::from_str(&text).expect("fixture JSON")
 }
@@ -23,10 +26,20 @@ fn check_file(name: &str) {
         .filter(|c| !c.mismatches.is_empty())
         .map(|c| {
             let first: Vec<String> = c.mismatches.iter().take(5).map(|m| m.to_string()).collect();
-            format!("seed {}: {} mismatches, first: {}", c.seed, c.mismatches.len(), first.join("; "))
+            format!(
+                "seed {}: {} mismatches, first: {}",
+                c.seed,
+                c.mismatches.len(),
+                first.join("; ")
+            )
         })
         .collect();
-    assert!(failed.is_empty(), "{} of 50 seeds differ:\n{}", failed.len(), failed.join("\n"));
+    assert!(
+        failed.is_empty(),
+        "{} of 50 seeds differ:\n{}",
+        failed.len(),
+        failed.join("\n")
+    );
 }
 
 #[test]
@@ -59,9 +72,15 @@ fn tampered_fixture_fails() {
     assert_eq!(bad.network.lane_count(), good.network.lane_count());
     assert!(good.network.lane_count() > 50);
     let mism = compare(&generated, &bad);
-    assert!(mism.iter().any(|m| m.what.contains("param length")), "{mism:?}");
+    assert!(
+        mism.iter().any(|m| m.what.contains("param length")),
+        "{mism:?}"
+    );
     assert!(mism.iter().any(|m| m.what.ends_with(" end")), "{mism:?}");
-    assert!(mism.iter().any(|m| m.what.contains("line_types")), "{mism:?}");
+    assert!(
+        mism.iter().any(|m| m.what.contains("line_types")),
+        "{mism:?}"
+    );
     // A different seed's map differs too.
     let other = Map::generate(101, &MapConfig::default()).expect("map");
     assert!(!compare(&other, &good).is_empty());
@@ -71,7 +90,10 @@ fn tampered_fixture_fails() {
 fn generator_matches_numpy() {
     // hashlib.sha512(b"100").digest()[:8] little-endian, split into 32-bit words.
     assert_eq!(hash_seed(100), 0x0517_303a_f730_3c64);
-    assert_eq!(int_list_from_bigint(hash_seed(100)), vec![4_147_133_540, 85_405_754]);
+    assert_eq!(
+        int_list_from_bigint(hash_seed(100)),
+        vec![4_147_133_540, 85_405_754]
+    );
     // get_np_random(100): random_sample, randint(0,10000), randint(0,1e6), randint(3),
     // uniform(40,80), choice(3,p=[.2,.5,.3]), choice(15, p=v2 block distribution),
     // shuffle(range(10)), standard_normal x2, normal(1,2), randint(0,2**40), randint(5,6),
@@ -99,7 +121,10 @@ fn generator_matches_numpy() {
     let mut r = RandomState::new(12345);
     assert_eq!(r.random_sample(), 0.9296160928171479);
     assert_eq!(r.randint(0, 100), 29);
-    assert_eq!(RandomState::from_metadrive_seed(0).random_sample(), 0.05436005625078322);
+    assert_eq!(
+        RandomState::from_metadrive_seed(0).random_sample(),
+        0.05436005625078322
+    );
 }
 
 #[test]
@@ -107,8 +132,14 @@ fn spawn_and_route_of_seed_100() {
     let m = Map::generate(100, &MapConfig::default()).expect("map");
     assert_eq!(m.ego.spawn_lane, LaneIndex::new(">", ">>", 2));
     assert!((m.ego.position[0] - 5.0).abs() < 1e-12 && m.ego.position[1].abs() < 1e-12);
-    assert_eq!(m.ego.route.checkpoints.first().map(String::as_str), Some(">"));
-    assert_eq!(m.ego.route.checkpoints.last().map(String::as_str), Some("3O2_3_"));
+    assert_eq!(
+        m.ego.route.checkpoints.first().map(String::as_str),
+        Some(">")
+    );
+    assert_eq!(
+        m.ego.route.checkpoints.last().map(String::as_str),
+        Some("3O2_3_")
+    );
     assert!((m.ego.route.total_length - 521.99).abs() < 0.01);
 }
 
@@ -127,7 +158,10 @@ fn geometry_round_trips() {
             for lat in [-1.7, 0.0, 0.9] {
                 let p = l.position(s, lat);
                 let (s2, lat2) = l.local_coordinates(p);
-                assert!((s - s2).abs() < 1e-9 && (lat - lat2).abs() < 1e-9, "{s},{lat} -> {s2},{lat2}");
+                assert!(
+                    (s - s2).abs() < 1e-9 && (lat - lat2).abs() < 1e-9,
+                    "{s},{lat} -> {s2},{lat2}"
+                );
                 if k > 0 && k < 10 {
                     assert!(l.on_lane(p));
                 }
@@ -138,7 +172,10 @@ fn geometry_round_trips() {
     let cw = &lanes[1];
     let h0 = cw.heading_at(0.0);
     let h1 = cw.heading_at(cw.length());
-    assert!((h0 - h1 - 1.5).abs() < 1e-12, "clockwise heading decreases by the sweep");
+    assert!(
+        (h0 - h1 - 1.5).abs() < 1e-12,
+        "clockwise heading decreases by the sweep"
+    );
     let ccw = &lanes[2];
     assert!((ccw.heading_at(ccw.length()) - ccw.heading_at(0.0) - 2.0).abs() < 1e-12);
     // Tangent check by finite difference.
@@ -158,8 +195,42 @@ fn overlap_retries_happen_where_upstream_retried() {
     // sidewalk overlap an earlier road); the other seeds build every block at the first try.
     for seed in [1004u64, 1017] {
         let m = Map::generate(seed, &MapConfig::default()).expect("map");
-        assert!(m.blocks.iter().any(|b| b.trials() > 1), "seed {seed} should retry");
+        assert!(
+            m.blocks.iter().any(|b| b.trials() > 1),
+            "seed {seed} should retry"
+        );
     }
     let m = Map::generate(1000, &MapConfig::default()).expect("map");
     assert!(m.blocks.iter().skip(1).all(|b| b.trials() == 1));
+}
+
+#[test]
+fn recorded_traffic_lies_on_block_spawn_roads() {
+    // Upstream spawns each block's traffic on `get_intermediate_spawn_lanes()` and lists the
+    // groups in reverse block order with the block's entry road as trigger.
+    let mut vehicles = 0;
+    for name in ["safe_maps_seed100-149.json", "safe_maps_seed1000-1049.json"] {
+        let v = fixture(name);
+        for (k, m) in v.as_object().expect("object keyed by seed") {
+            let seed: u64 = k.parse().expect("seed key");
+            let g = Map::generate(seed, &MapConfig::default()).expect("map");
+            let f = Map::from_fixture_json(m).expect("fixture");
+            let blocks: Vec<_> = g.blocks.iter().skip(1).rev().collect();
+            assert_eq!(blocks.len(), f.traffic.len());
+            for (b, t) in blocks.iter().zip(&f.traffic) {
+                assert_eq!(b.trigger_road(), Some(&t.trigger_road), "seed {seed}");
+                let roads = b.intermediate_spawn_roads();
+                for veh in &t.vehicles {
+                    assert!(
+                        roads.contains(&veh.lane.road()),
+                        "seed {seed}: {} not a spawn road of {}",
+                        veh.lane,
+                        b.name
+                    );
+                    vehicles += 1;
+                }
+            }
+        }
+    }
+    assert!(vehicles > 300);
 }

@@ -85,19 +85,26 @@ impl BlockType {
                 ("length", Box(40.0, 80.0)),
                 ("radius", Box(25.0, 60.0)),
             ],
-            BlockType::InRamp | BlockType::OutRamp => &[("extension_length", Box(20.0, 40.0)), ("length", Box(20.0, 40.0))],
-            BlockType::Intersection => {
-                &[("change_lane_num", Discrete(0, 1)), ("decrease_increase", Discrete(0, 1)), ("radius", Const(10.0))]
-            }
+            BlockType::InRamp | BlockType::OutRamp => &[
+                ("extension_length", Box(20.0, 40.0)),
+                ("length", Box(20.0, 40.0)),
+            ],
+            BlockType::Intersection => &[
+                ("change_lane_num", Discrete(0, 1)),
+                ("decrease_increase", Discrete(0, 1)),
+                ("radius", Const(10.0)),
+            ],
             BlockType::TIntersection => &[
                 ("change_lane_num", Discrete(0, 1)),
                 ("decrease_increase", Discrete(0, 1)),
                 ("radius", Const(10.0)),
                 ("t_type", Discrete(0, 2)),
             ],
-            BlockType::Roundabout => {
-                &[("angle", Const(60.0)), ("exit_radius", Box(5.0, 15.0)), ("inner_radius", Box(15.0, 45.0))]
-            }
+            BlockType::Roundabout => &[
+                ("angle", Const(60.0)),
+                ("exit_radius", Box(5.0, 15.0)),
+                ("inner_radius", Box(15.0, 45.0)),
+            ],
         }
     }
 }
@@ -141,12 +148,23 @@ pub struct Socket {
 impl Socket {
     fn from_positive(index: String, positive: RoadId) -> Socket {
         let negative = positive.negative();
-        Socket { index, positive, negative }
+        Socket {
+            index,
+            positive,
+            negative,
+        }
     }
 
     /// Whether `node` is one of the socket's road nodes.
     pub fn is_socket_node(&self, node: &str) -> bool {
-        [&self.positive.from, &self.positive.to, &self.negative.from, &self.negative.to].iter().any(|n| *n == node)
+        [
+            &self.positive.from,
+            &self.positive.to,
+            &self.negative.from,
+            &self.negative.to,
+        ]
+        .iter()
+        .any(|n| *n == node)
     }
 }
 
@@ -252,7 +270,11 @@ impl Ctx<'_> {
                 };
                 cur.with_radius(r2)
             } else {
-                let w = if st.toward_smaller { -lane_width } else { lane_width };
+                let w = if st.toward_smaller {
+                    -lane_width
+                } else {
+                    lane_width
+                };
                 let start = cur.position(0.0, w);
                 let end = cur.position(cur.length(), w);
                 cur.with_start_end_keep_props(start, end)
@@ -271,7 +293,14 @@ impl Ctx<'_> {
         }
         if st.toward_smaller {
             lanes.reverse();
-            origin.line_types = [if !lanes.is_empty() { st.inner } else { st.center }, st.side];
+            origin.line_types = [
+                if !lanes.is_empty() {
+                    st.inner
+                } else {
+                    st.center
+                },
+                st.side,
+            ];
             lanes.push(origin.clone());
         } else {
             if !lanes.is_empty() {
@@ -343,7 +372,11 @@ impl Ctx<'_> {
 }
 
 /// `ExtendStraightLane`: a copy of straight `lane` continuing from its end for `extend_length`.
-pub(crate) fn extend_straight_lane(lane: &Lane, extend_length: f64, line_types: [LineType; 2]) -> Lane {
+pub(crate) fn extend_straight_lane(
+    lane: &Lane,
+    extend_length: f64,
+    line_types: [LineType; 2],
+) -> Lane {
     let start = lane.end();
     let end = lane.position(lane.length() + extend_length, 0.0);
     let mut l = lane.with_start_end(start, end);
@@ -368,15 +401,30 @@ pub(crate) fn create_bend_straight(
     let center = prev.position(prev.length(), bend_direction * radius);
     let lat = prev.direction_lateral().unwrap_or([0.0, -1.0]);
     let start_phase = lat[1].atan2(lat[0]) + if clockwise { PI } else { 0.0 };
-    let mut bend = Lane::circular(center, radius, start_phase, angle, clockwise, width, line_types);
+    let mut bend = Lane::circular(
+        center,
+        radius,
+        start_phase,
+        angle,
+        clockwise,
+        width,
+        line_types,
+    );
     bend.speed_limit = speed_limit;
     let length = 2.0 * radius * angle / 2.0;
     let bend_end = bend.position(length, 0.0);
     let vx = bend_end[0] - center[0];
     let vy = bend_end[1] - center[1];
     let n = (vx * vx + vy * vy).sqrt();
-    let nxt = if !clockwise { [-vy / n, vx / n] } else { [vy / n, -vx / n] };
-    let end = [nxt[0] * following_length + bend_end[0], nxt[1] * following_length + bend_end[1]];
+    let nxt = if !clockwise {
+        [-vy / n, vx / n]
+    } else {
+        [vy / n, -vx / n]
+    };
+    let end = [
+        nxt[0] * following_length + bend_end[0],
+        nxt[1] * following_length + bend_end[1],
+    ];
     let mut following = Lane::straight(bend_end, end, width, line_types);
     following.speed_limit = speed_limit;
     (bend, following)
@@ -387,7 +435,12 @@ fn lanes_bounding_box(lanes: &[Lane]) -> (f64, f64, f64, f64) {
     let mut pts = Vec::with_capacity(12);
     lanes[0].contour_points(-1.0, 3.0, &mut pts);
     lanes[lanes.len() - 1].contour_points(1.0, 3.0, &mut pts);
-    let mut b = (f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY);
+    let mut b = (
+        f64::NEG_INFINITY,
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+        f64::INFINITY,
+    );
     for p in pts {
         b.0 = b.0.max(p[0]);
         b.1 = b.1.min(p[0]);
@@ -400,11 +453,17 @@ fn lanes_bounding_box(lanes: &[Lane]) -> (f64, f64, f64, f64) {
 /// MetaDrive's `check_lane_on_road`: whether points every metre along `lane` (s = 1, 2, ...,
 /// below its length), at lateral `positive * width / 2`, lie on any lane of `network` (the
 /// decoration road and `ignored` excepted).
-pub fn check_lane_on_road(network: &RoadNetwork, lane: &Lane, positive: f64, ignored: Option<&RoadId>) -> bool {
+pub fn check_lane_on_road(
+    network: &RoadNetwork,
+    lane: &Lane,
+    positive: f64,
+    ignored: Option<&RoadId>,
+) -> bool {
     let own = lanes_bounding_box(std::slice::from_ref(lane));
     let n = lane.length() as i64;
-    let samples: Vec<[f64; 2]> =
-        (1..n).map(|i| lane.position(i as f64, positive * lane.width_at(i as f64) / 2.0)).collect();
+    let samples: Vec<[f64; 2]> = (1..n)
+        .map(|i| lane.position(i as f64, positive * lane.width_at(i as f64) / 2.0))
+        .collect();
     for (road, lanes) in network.roads() {
         if ignored == Some(&road) || road.is_decoration() || lanes.is_empty() {
             continue;
@@ -430,12 +489,25 @@ impl Block {
     /// `exit_length - 10` m along +x, the rightmost lane on y = 0, plus their opposite roads).
     pub fn first(lane_width: f64, lane_num: usize, exit_length: f64) -> Block {
         let global = RoadNetwork::new();
-        let mut ctx = Ctx { global: &global, net: RoadNetwork::new(), check: false };
-        let basic = Lane::straight([0.0, 0.0], [ENTRANCE_LENGTH, 0.0], lane_width, [LineType::Broken, LineType::Side]);
+        let mut ctx = Ctx {
+            global: &global,
+            net: RoadNetwork::new(),
+            check: false,
+        };
+        let basic = Lane::straight(
+            [0.0, 0.0],
+            [ENTRANCE_LENGTH, 0.0],
+            lane_width,
+            [LineType::Broken, LineType::Side],
+        );
         let spawn_road = RoadId::new(">", ">>");
         ctx.create_road_from(basic.clone(), lane_num, &spawn_road, Style::default());
         ctx.create_adverse_road(&spawn_road);
-        let next = extend_straight_lane(&basic, exit_length - ENTRANCE_LENGTH, [LineType::Broken, LineType::Side]);
+        let next = extend_straight_lane(
+            &basic,
+            exit_length - ENTRANCE_LENGTH,
+            [LineType::Broken, LineType::Side],
+        );
         let other = RoadId::new(">>", ">>>");
         ctx.create_road_from(next, lane_num, &other, Style::default());
         ctx.create_adverse_road(&other);
@@ -443,7 +515,10 @@ impl Block {
         Block {
             block_type: BlockType::First,
             index: 0,
-            sockets: vec![Socket::from_positive(format!("{name}-socket0"), other.clone())],
+            sockets: vec![Socket::from_positive(
+                format!("{name}-socket0"),
+                other.clone(),
+            )],
             name,
             pre_socket: None,
             params: BTreeMap::new(),
@@ -481,7 +556,12 @@ impl Block {
     }
 
     /// A block with given parameters (for replaying a recorded map): no random draws.
-    pub fn with_params(block_type: BlockType, index: usize, pre_socket: Socket, params: BTreeMap<String, f64>) -> Block {
+    pub fn with_params(
+        block_type: BlockType,
+        index: usize,
+        pre_socket: Socket,
+        params: BTreeMap<String, f64>,
+    ) -> Block {
         let mut b = Block::new(block_type, index, pre_socket, 0);
         b.params = params;
         b
@@ -497,8 +577,16 @@ impl Block {
     fn sample_parameters(&mut self) {
         let seed = self.rng.randint(0, 1_000_000) as u64;
         let u = RandomState::from_metadrive_seed(seed).random_sample();
-        self.params = self.block_type.param_space().iter().map(|(k, s)| (k.to_string(), s.value(u))).collect();
-        if matches!(self.block_type, BlockType::Intersection | BlockType::TIntersection) {
+        self.params = self
+            .block_type
+            .param_space()
+            .iter()
+            .map(|(k, s)| (k.to_string(), s.value(u)))
+            .collect();
+        if matches!(
+            self.block_type,
+            BlockType::Intersection | BlockType::TIntersection
+        ) {
             // StdInterSection / StdTInterSection force change_lane_num = 0.
             self.params.insert("change_lane_num".into(), 0.0);
         }
@@ -518,7 +606,10 @@ impl Block {
     /// opposite road from the traffic spawn roads (a block now occupies it).
     pub fn take_socket(&mut self, i: usize) -> Option<Socket> {
         let s = self.sockets.get(i)?.clone();
-        if matches!(self.block_type, BlockType::Intersection | BlockType::TIntersection | BlockType::Roundabout) {
+        if matches!(
+            self.block_type,
+            BlockType::Intersection | BlockType::TIntersection | BlockType::Roundabout
+        ) {
             if let Some(p) = self.respawn_roads.iter().position(|r| *r == s.negative) {
                 self.respawn_roads.remove(p);
             }
@@ -611,7 +702,11 @@ impl Block {
         self.road_idx = 0;
         self.trials += 1;
         let ok = {
-            let mut ctx = Ctx { global, net: RoadNetwork::new(), check };
+            let mut ctx = Ctx {
+                global,
+                net: RoadNetwork::new(),
+                check,
+            };
             let ok = match self.block_type {
                 BlockType::First => true,
                 BlockType::Straight => self.plug_straight(&mut ctx),
@@ -634,19 +729,30 @@ impl Block {
     }
 
     fn pre(&self) -> Socket {
-        self.pre_socket.clone().unwrap_or_else(|| Socket::from_positive(String::new(), RoadId::new(">>", ">>>")))
+        self.pre_socket
+            .clone()
+            .unwrap_or_else(|| Socket::from_positive(String::new(), RoadId::new(">>", ">>>")))
     }
 
     /// Forward lanes of the socket this block plugs into.
     fn positive_lanes(&self, ctx: &Ctx) -> Vec<Lane> {
-        ctx.global.lanes(&self.pre().positive).map(|l| l.to_vec()).unwrap_or_default()
+        ctx.global
+            .lanes(&self.pre().positive)
+            .map(|l| l.to_vec())
+            .unwrap_or_default()
     }
 
     fn plug_straight(&mut self, ctx: &mut Ctx) -> bool {
         self.set_part_idx(0);
         let lanes = self.positive_lanes(ctx);
-        let Some(basic) = lanes.last() else { return false };
-        let new_lane = extend_straight_lane(basic, self.param("length"), [LineType::Broken, LineType::Side]);
+        let Some(basic) = lanes.last() else {
+            return false;
+        };
+        let new_lane = extend_straight_lane(
+            basic,
+            self.param("length"),
+            [LineType::Broken, LineType::Side],
+        );
         let start = self.pre().positive.to;
         let end = self.add_road_node();
         let road = RoadId::new(start, end);
@@ -658,7 +764,9 @@ impl Block {
 
     fn plug_curve(&mut self, ctx: &mut Ctx) -> bool {
         let lanes = self.positive_lanes(ctx);
-        let Some(basic) = lanes.last() else { return false };
+        let Some(basic) = lanes.last() else {
+            return false;
+        };
         let n = lanes.len();
         let start = self.pre().positive.to;
         let end = self.add_road_node();
@@ -699,37 +807,74 @@ impl Block {
         let length = self.param("length");
         let extension_length = self.param("extension_length");
         let lanes = self.positive_lanes(ctx);
-        let Some(basic) = lanes.last().cloned() else { return false };
+        let Some(basic) = lanes.last().cloned() else {
+            return false;
+        };
         let n = lanes.len();
         let w = basic.width_at(0.0);
-        let cont_side = Style { side: LineType::Continuous, ..Style::default() };
+        let cont_side = Style {
+            side: LineType::Continuous,
+            ..Style::default()
+        };
         self.set_part_idx(0);
         let (sin_a, cos_a) = Self::ramp_geometry();
         let longitude_len = sin_a * RADIUS * 2.0 + cos_a * CONNECT + RAMP_LEN;
-        let extend_lane =
-            extend_straight_lane(&basic, longitude_len + EXTRA_PART, [LineType::Broken, LineType::Continuous]);
+        let extend_lane = extend_straight_lane(
+            &basic,
+            longitude_len + EXTRA_PART,
+            [LineType::Broken, LineType::Continuous],
+        );
         let extend_road = RoadId::new(self.pre().positive.to, self.add_road_node());
         let mut ok = ctx.create_road_from(extend_lane, n, &extend_road, cont_side);
         if let Some(l) = ctx.net.lanes_mut(&extend_road).and_then(|v| v.last_mut()) {
-            l.line_types = [if n != 1 { LineType::Broken } else { LineType::Continuous }, LineType::Continuous];
+            l.line_types = [
+                if n != 1 {
+                    LineType::Broken
+                } else {
+                    LineType::Continuous
+                },
+                LineType::Continuous,
+            ];
         }
         ok = ctx.create_adverse_road(&extend_road) && ok;
-        if let Some(l) = ctx.net.lanes_mut(&extend_road.negative()).and_then(|v| v.last_mut()) {
-            l.line_types = [if n == 1 { LineType::None } else { LineType::Broken }, LineType::Side];
+        if let Some(l) = ctx
+            .net
+            .lanes_mut(&extend_road.negative())
+            .and_then(|v| v.last_mut())
+        {
+            l.line_types = [
+                if n == 1 {
+                    LineType::None
+                } else {
+                    LineType::Broken
+                },
+                LineType::Side,
+            ];
         }
         let extend_lane = ctx.road_lanes(&extend_road).pop().unwrap_or(basic.clone());
         // main acceleration part
-        let acc_side_lane =
-            extend_straight_lane(&extend_lane, length + extension_length, [extend_lane.line_types[0], LineType::Side]);
+        let acc_side_lane = extend_straight_lane(
+            &extend_lane,
+            length + extension_length,
+            [extend_lane.line_types[0], LineType::Side],
+        );
         let acc_road = RoadId::new(extend_road.to.clone(), self.add_road_node());
         ok = ctx.create_road_from(acc_side_lane, n, &acc_road, cont_side) && ok;
         ok = ctx.create_adverse_road(&acc_road) && ok;
         if let Some(l) = ctx.net.lanes_mut(&acc_road).and_then(|v| v.last_mut()) {
-            l.line_types = [if n == 1 { LineType::Continuous } else { LineType::Broken }, LineType::Broken];
+            l.line_types = [
+                if n == 1 {
+                    LineType::Continuous
+                } else {
+                    LineType::Broken
+                },
+                LineType::Broken,
+            ];
         }
         let acc_side_lane = ctx.road_lanes(&acc_road).pop().unwrap_or(basic.clone());
         // socket part
-        let socket_side_lane = extend_straight_lane(&acc_side_lane, SOCKET_LEN, acc_side_lane.line_types);
+        let socket_side_lane =
+            extend_straight_lane(&acc_side_lane, SOCKET_LEN, acc_side_lane.line_types);
         let socket_road = RoadId::new(acc_road.to.clone(), self.add_road_node());
         ok = ctx.create_road_from(socket_side_lane, n, &socket_road, cont_side) && ok;
         ok = ctx.create_adverse_road(&socket_road) && ok;
@@ -742,24 +887,50 @@ impl Block {
         let mut straight_part = Lane::straight(start_point, end_point, w, LANE_TYPE);
         straight_part.speed_limit = 12.0;
         let straight_road = RoadId::new(self.add_road_node(), self.add_road_node());
-        ctx.net.add_lane(&straight_road.from, &straight_road.to, straight_part.clone());
+        ctx.net.add_lane(
+            &straight_road.from,
+            &straight_road.to,
+            straight_part.clone(),
+        );
         if ok {
             ok = !ctx.crosses(&straight_part, 0.95, None);
         }
         self.respawn_roads.push(straight_road.clone());
-        let (bend_1, connect_part) = create_bend_straight(&straight_part, CONNECT, RADIUS, angle, false, w, LANE_TYPE, 12.0);
+        let (bend_1, connect_part) = create_bend_straight(
+            &straight_part,
+            CONNECT,
+            RADIUS,
+            angle,
+            false,
+            w,
+            LANE_TYPE,
+            12.0,
+        );
         let bend_1_road = RoadId::new(straight_road.to.clone(), self.add_road_node());
         let connect_road = RoadId::new(bend_1_road.to.clone(), self.add_road_node());
-        ctx.net.add_lane(&bend_1_road.from, &bend_1_road.to, bend_1.clone());
-        ctx.net.add_lane(&connect_road.from, &connect_road.to, connect_part.clone());
+        ctx.net
+            .add_lane(&bend_1_road.from, &bend_1_road.to, bend_1.clone());
+        ctx.net
+            .add_lane(&connect_road.from, &connect_road.to, connect_part.clone());
         if ok {
             ok = !ctx.crosses(&bend_1, 0.95, None) && !ctx.crosses(&connect_part, 0.95, None);
         }
-        let (bend_2, mut acc_lane) = create_bend_straight(&connect_part, length, RADIUS, angle, true, w, LANE_TYPE, 12.0);
+        let (bend_2, mut acc_lane) = create_bend_straight(
+            &connect_part,
+            length,
+            RADIUS,
+            angle,
+            true,
+            w,
+            LANE_TYPE,
+            12.0,
+        );
         acc_lane.line_types = [LineType::Broken, LineType::Continuous];
         let bend_2_road = RoadId::new(connect_road.to.clone(), self.road_node(0, 0));
-        ctx.net.add_lane(&bend_2_road.from, &bend_2_road.to, bend_2.clone());
-        ctx.net.add_lane(&acc_road.from, &acc_road.to, acc_lane.clone());
+        ctx.net
+            .add_lane(&bend_2_road.from, &bend_2_road.to, bend_2.clone());
+        ctx.net
+            .add_lane(&acc_road.from, &acc_road.to, acc_lane.clone());
         if ok {
             ok = !ctx.crosses(&bend_2, 0.95, None) && !ctx.crosses(&acc_lane, 0.95, None);
         }
@@ -787,26 +958,56 @@ impl Block {
         let extension_len = self.param("extension_length");
         let longitude_len = sin_a * RADIUS * 2.0 + cos_a * CONNECT + RAMP_LEN + EXTRA_LEN;
         let lanes = self.positive_lanes(ctx);
-        let Some(basic) = lanes.last().cloned() else { return false };
+        let Some(basic) = lanes.last().cloned() else {
+            return false;
+        };
         let n = lanes.len();
         let w = basic.width_at(0.0);
-        let cont_side = Style { side: LineType::Continuous, ..Style::default() };
+        let cont_side = Style {
+            side: LineType::Continuous,
+            ..Style::default()
+        };
         self.set_part_idx(0);
-        let dec_lane = extend_straight_lane(&basic, dec_lane_len + extension_len, [basic.line_types[0], LineType::Side]);
+        let dec_lane = extend_straight_lane(
+            &basic,
+            dec_lane_len + extension_len,
+            [basic.line_types[0], LineType::Side],
+        );
         let dec_road = RoadId::new(self.pre().positive.to, self.add_road_node());
         let mut ok = ctx.create_road_from(dec_lane, n, &dec_road, cont_side);
         ok = ctx.create_adverse_road(&dec_road) && ok;
         if let Some(l) = ctx.net.lanes_mut(&dec_road).and_then(|v| v.last_mut()) {
-            l.line_types = [if n == 1 { LineType::Continuous } else { LineType::Broken }, LineType::Broken];
+            l.line_types = [
+                if n == 1 {
+                    LineType::Continuous
+                } else {
+                    LineType::Broken
+                },
+                LineType::Broken,
+            ];
         }
         let dec_right_lane = ctx.road_lanes(&dec_road).pop().unwrap_or(basic.clone());
-        let extend_lane =
-            extend_straight_lane(&dec_right_lane, longitude_len, [dec_right_lane.line_types[0], LineType::Continuous]);
+        let extend_lane = extend_straight_lane(
+            &dec_right_lane,
+            longitude_len,
+            [dec_right_lane.line_types[0], LineType::Continuous],
+        );
         let extend_road = RoadId::new(dec_road.to.clone(), self.add_road_node());
         ok = ctx.create_road_from(extend_lane, n, &extend_road, cont_side) && ok;
         ok = ctx.create_adverse_road(&extend_road) && ok;
-        if let Some(l) = ctx.net.lanes_mut(&extend_road.negative()).and_then(|v| v.last_mut()) {
-            l.line_types = [if n == 1 { LineType::None } else { LineType::Broken }, LineType::Side];
+        if let Some(l) = ctx
+            .net
+            .lanes_mut(&extend_road.negative())
+            .and_then(|v| v.last_mut())
+        {
+            l.line_types = [
+                if n == 1 {
+                    LineType::None
+                } else {
+                    LineType::Broken
+                },
+                LineType::Side,
+            ];
         }
         self.add_socket(extend_road);
         self.set_part_idx(1);
@@ -821,25 +1022,55 @@ impl Block {
         let merge_end = merge.end();
         ctx.net.add_lane(DECORATION_START, DECORATION_END, merge);
         let deacc_end = dec_right_lane.position(dec_right_lane.length(), w);
-        let deacc_lane = Lane::straight(merge_end, deacc_end, w, [LineType::Broken, LineType::Continuous]);
-        ctx.net.add_lane(&dec_road.from, &dec_road.to, deacc_lane.clone());
+        let deacc_lane = Lane::straight(
+            merge_end,
+            deacc_end,
+            w,
+            [LineType::Broken, LineType::Continuous],
+        );
+        ctx.net
+            .add_lane(&dec_road.from, &dec_road.to, deacc_lane.clone());
         if ok {
             ok = !ctx.crosses(&deacc_lane, 0.95, None);
         }
-        let (bend_1, connect_part) = create_bend_straight(&deacc_lane, CONNECT, RADIUS, angle, true, w, LANE_TYPE, 12.0);
+        let (bend_1, connect_part) = create_bend_straight(
+            &deacc_lane,
+            CONNECT,
+            RADIUS,
+            angle,
+            true,
+            w,
+            LANE_TYPE,
+            12.0,
+        );
         let bend_1_road = RoadId::new(dec_road.to.clone(), self.add_road_node());
         let connect_road = RoadId::new(bend_1_road.to.clone(), self.add_road_node());
-        ctx.net.add_lane(&bend_1_road.from, &bend_1_road.to, bend_1.clone());
-        ctx.net.add_lane(&connect_road.from, &connect_road.to, connect_part.clone());
+        ctx.net
+            .add_lane(&bend_1_road.from, &bend_1_road.to, bend_1.clone());
+        ctx.net
+            .add_lane(&connect_road.from, &connect_road.to, connect_part.clone());
         if ok {
             ok = !ctx.crosses(&bend_1, 0.95, None) && !ctx.crosses(&connect_part, 0.95, None);
         }
-        let (bend_2, straight_part) =
-            create_bend_straight(&connect_part, RAMP_LEN, RADIUS, angle, false, w, LANE_TYPE, 12.0);
+        let (bend_2, straight_part) = create_bend_straight(
+            &connect_part,
+            RAMP_LEN,
+            RADIUS,
+            angle,
+            false,
+            w,
+            LANE_TYPE,
+            12.0,
+        );
         let bend_2_road = RoadId::new(connect_road.to.clone(), self.add_road_node());
         let straight_road = RoadId::new(bend_2_road.to.clone(), self.add_road_node());
-        ctx.net.add_lane(&bend_2_road.from, &bend_2_road.to, bend_2.clone());
-        ctx.net.add_lane(&straight_road.from, &straight_road.to, straight_part.clone());
+        ctx.net
+            .add_lane(&bend_2_road.from, &bend_2_road.to, bend_2.clone());
+        ctx.net.add_lane(
+            &straight_road.from,
+            &straight_road.to,
+            straight_part.clone(),
+        );
         if ok {
             ok = !ctx.crosses(&bend_2, 0.95, None) && !ctx.crosses(&straight_part, 0.95, None);
         }
@@ -850,19 +1081,28 @@ impl Block {
         let radius = self.param("radius");
         let pre = self.pre();
         let positive_lane_num = self.positive_lanes(ctx).len();
-        let mut decrease_increase: i64 = if self.param("decrease_increase") == 0.0 { -1 } else { 1 };
+        let mut decrease_increase: i64 = if self.param("decrease_increase") == 0.0 {
+            -1
+        } else {
+            1
+        };
         if positive_lane_num <= 1 {
             decrease_increase = 1;
         } else if positive_lane_num >= 4 {
             decrease_increase = -1;
         }
         let change = self.param("change_lane_num") as i64;
-        let lane_num_intersect = (positive_lane_num as i64 + decrease_increase * change).max(1) as usize;
+        let lane_num_intersect =
+            (positive_lane_num as i64 + decrease_increase * change).max(1) as usize;
         let mut ok = true;
         let mut attach_road = pre.positive.clone();
         let mut attach_lanes: Vec<Lane> = self.positive_lanes(ctx);
-        let mut nodes: VecDeque<String> =
-            VecDeque::from(vec![self.road_node(0, 0), self.road_node(1, 0), self.road_node(2, 0), pre.negative.from.clone()]);
+        let mut nodes: VecDeque<String> = VecDeque::from(vec![
+            self.road_node(0, 0),
+            self.road_node(1, 0),
+            self.road_node(2, 0),
+            pre.negative.from.clone(),
+        ]);
         for i in 0..4 {
             let (right_lane, success) = self.create_intersection_part(
                 ctx,
@@ -876,7 +1116,11 @@ impl Block {
             );
             ok = ok && success;
             if i != 3 {
-                let lane_num = if i == 1 { positive_lane_num } else { lane_num_intersect };
+                let lane_num = if i == 1 {
+                    positive_lane_num
+                } else {
+                    lane_num_intersect
+                };
                 let exit_road = RoadId::new(self.road_node(i, 0), self.road_node(i, 1));
                 ok = ctx.create_road_from(right_lane, lane_num, &exit_road, Style::default()) && ok;
                 ok = ctx.create_adverse_road(&exit_road) && ok;
@@ -901,14 +1145,27 @@ impl Block {
         positive_lane_num: usize,
         lane_num_intersect: usize,
     ) -> (Lane, bool) {
-        let lane_num = if part_idx == 0 || part_idx == 2 { lane_num_intersect } else { positive_lane_num };
+        let lane_num = if part_idx == 0 || part_idx == 2 {
+            lane_num_intersect
+        } else {
+            positive_lane_num
+        };
         let quarter = 90.0f64.to_radians();
         let none2 = [LineType::None, LineType::None];
         let mut non_cross = true;
         let left = &attach_lanes[0];
         // left turn (no lane-number change: StdInterSection)
         let left_turn_radius = radius + lane_num as f64 * left.width_at(0.0);
-        let (left_bend, _) = create_bend_straight(left, 35.0, left_turn_radius, quarter, false, left.width_at(0.0), none2, 20.0);
+        let (left_bend, _) = create_bend_straight(
+            left,
+            35.0,
+            left_turn_radius,
+            quarter,
+            false,
+            left.width_at(0.0),
+            none2,
+            20.0,
+        );
         let left_style = Style {
             toward_smaller: false,
             center: LineType::None,
@@ -981,9 +1238,17 @@ impl Block {
             if i == t {
                 continue;
             }
-            let exit_node = if i != 3 { sock.positive.from.clone() } else { sock.negative.from.clone() };
+            let exit_node = if i != 3 {
+                sock.positive.from.clone()
+            } else {
+                sock.negative.from.clone()
+            };
             ctx.net.remove_all_roads(&start_node, &exit_node);
-            let entry_node = if i != 3 { sock.negative.to.clone() } else { sock.positive.to.clone() };
+            let entry_node = if i != 3 {
+                sock.negative.to.clone()
+            } else {
+                sock.positive.to.clone()
+            };
             ctx.net.remove_all_roads(&entry_node, &end_node);
         }
         // _change_vis
@@ -997,13 +1262,24 @@ impl Block {
         if t == 0 {
             std::mem::swap(&mut last_pos, &mut last_neg);
         }
-        let roads = [RoadId::new(last_neg.to.clone(), next_pos.from.clone()), RoadId::new(next_neg.to.clone(), last_pos.from.clone())];
+        let roads = [
+            RoadId::new(last_neg.to.clone(), next_pos.from.clone()),
+            RoadId::new(next_neg.to.clone(), last_pos.from.clone()),
+        ];
         for (i, road) in roads.iter().enumerate() {
-            let outside = if i == 0 { LineType::Side } else { LineType::None };
+            let outside = if i == 0 {
+                LineType::Side
+            } else {
+                LineType::None
+            };
             if let Some(lanes) = ctx.net.lanes_mut(road) {
                 let len = lanes.len();
                 for (k, lane) in lanes.iter_mut().enumerate() {
-                    lane.line_types = if k != len - 1 { [LineType::None; 2] } else { [LineType::None, outside] };
+                    lane.line_types = if k != len - 1 {
+                        [LineType::None; 2]
+                    } else {
+                        [LineType::None, outside]
+                    };
                     if k == 0 {
                         lane.line_colors = [LineColor::Yellow, LineColor::Grey];
                         if i == 1 {
@@ -1014,9 +1290,15 @@ impl Block {
             }
         }
         let removed = self.sockets.remove(t);
-        ctx.net.remove_all_roads(&removed.positive.from, &removed.positive.to);
-        ctx.net.remove_all_roads(&removed.negative.from, &removed.negative.to);
-        if let Some(p) = self.respawn_roads.iter().position(|r| *r == removed.negative) {
+        ctx.net
+            .remove_all_roads(&removed.positive.from, &removed.positive.to);
+        ctx.net
+            .remove_all_roads(&removed.negative.from, &removed.negative.to);
+        if let Some(p) = self
+            .respawn_roads
+            .iter()
+            .position(|r| *r == removed.negative)
+        {
             self.respawn_roads.remove(p);
         }
     }
@@ -1029,7 +1311,8 @@ impl Block {
         let radius_inner = self.param("inner_radius");
         let angle = self.param("angle");
         for i in 0..4 {
-            let (exit_road, success) = self.create_circular_part(ctx, &attach_road, i, radius_exit, radius_inner, angle);
+            let (exit_road, success) =
+                self.create_circular_part(ctx, &attach_road, i, radius_exit, radius_inner, angle);
             ok = ok && success;
             if i < 3 {
                 ok = ctx.create_adverse_road(&exit_road) && ok;
@@ -1052,7 +1335,10 @@ impl Block {
         let mut none_cross = true;
         self.set_part_idx(part_idx);
         let lanes = if part_idx == 0 {
-            ctx.global.lanes(road).map(|l| l.to_vec()).unwrap_or_default()
+            ctx.global
+                .lanes(road)
+                .map(|l| l.to_vec())
+                .unwrap_or_default()
         } else {
             ctx.road_lanes(road)
         };
@@ -1064,43 +1350,102 @@ impl Block {
         let seg_start = road.to.clone();
         let seg_end = self.add_road_node();
         let segment = RoadId::new(seg_start, seg_end.clone());
-        let Some(right_lane) = lanes.last() else { return (segment, false) };
-        let (bend, straight) = create_bend_straight(right_lane, 10.0, radius_exit, angle.to_radians(), true, w, bs, 20.0);
+        let Some(right_lane) = lanes.last() else {
+            return (segment, false);
+        };
+        let (bend, straight) = create_bend_straight(
+            right_lane,
+            10.0,
+            radius_exit,
+            angle.to_radians(),
+            true,
+            w,
+            bs,
+            20.0,
+        );
         let ignore_node = self.road_node((part_idx + 3) % 4, 0);
         let ignore = RoadId::new(ignore_node.clone(), ignore_node);
-        none_cross = ctx.create_road_from_ignoring(bend, n, &segment, Style::default(), Some(&ignore)) && none_cross;
+        none_cross =
+            ctx.create_road_from_ignoring(bend, n, &segment, Style::default(), Some(&ignore))
+                && none_cross;
         set_ring_types(ctx, &segment, n);
         // circular part 1
-        let tool = Lane::straight(straight.position(-5.0, 0.0), straight.position(0.0, 0.0), 3.5, [LineType::Broken; 2]);
-        let (bend, straight_to_next) =
-            create_bend_straight(&tool, 10.0, radius_big, (2.0 * angle - 90.0).to_radians(), false, w, bs, 20.0);
+        let tool = Lane::straight(
+            straight.position(-5.0, 0.0),
+            straight.position(0.0, 0.0),
+            3.5,
+            [LineType::Broken; 2],
+        );
+        let (bend, straight_to_next) = create_bend_straight(
+            &tool,
+            10.0,
+            radius_big,
+            (2.0 * angle - 90.0).to_radians(),
+            false,
+            w,
+            bs,
+            20.0,
+        );
         let seg_end2 = self.add_road_node();
         let segment = RoadId::new(seg_end, seg_end2.clone());
         none_cross = ctx.create_road_from(bend, n, &segment, Style::default()) && none_cross;
         self.extra_spawn_roads.push(segment);
         // circular part 2 and the exit straight
-        let tool =
-            Lane::straight(straight_to_next.position(-5.0, 0.0), straight_to_next.position(0.0, 0.0), 3.5, [LineType::Broken; 2]);
-        let (bend, straight) = create_bend_straight(&tool, 35.0, radius_exit, angle.to_radians(), true, w, bs, 20.0);
-        let seg_end3 = if part_idx < 3 { self.add_road_node() } else { self.pre().negative.from };
+        let tool = Lane::straight(
+            straight_to_next.position(-5.0, 0.0),
+            straight_to_next.position(0.0, 0.0),
+            3.5,
+            [LineType::Broken; 2],
+        );
+        let (bend, straight) = create_bend_straight(
+            &tool,
+            35.0,
+            radius_exit,
+            angle.to_radians(),
+            true,
+            w,
+            bs,
+            20.0,
+        );
+        let seg_end3 = if part_idx < 3 {
+            self.add_road_node()
+        } else {
+            self.pre().negative.from
+        };
         let segment = RoadId::new(seg_end2, seg_end3.clone());
         none_cross = ctx.create_road_from(bend, n, &segment, Style::default()) && none_cross;
         set_ring_types(ctx, &segment, n);
         let exit_end = self.add_road_node();
         let exit_road = RoadId::new(seg_end3, exit_end);
         if part_idx < 3 {
-            none_cross = ctx.create_road_from(straight, n, &exit_road, Style::default()) && none_cross;
+            none_cross =
+                ctx.create_road_from(straight, n, &exit_road, Style::default()) && none_cross;
             self.add_socket(exit_road.clone());
         }
         // circular part 3
-        let segment = RoadId::new(self.road_node(part_idx, 1), self.road_node((part_idx + 1) % 4, 0));
-        let tool =
-            Lane::straight(straight_to_next.position(-6.0, 0.0), straight_to_next.position(0.0, 0.0), 3.5, [LineType::Broken; 2]);
+        let segment = RoadId::new(
+            self.road_node(part_idx, 1),
+            self.road_node((part_idx + 1) % 4, 0),
+        );
+        let tool = Lane::straight(
+            straight_to_next.position(-6.0, 0.0),
+            straight_to_next.position(0.0, 0.0),
+            3.5,
+            [LineType::Broken; 2],
+        );
         let beneath = (n * 2 - 1) as f64 * w / 2.0 + radius_exit;
         let cos = angle.to_radians().cos();
         let radius_this_seg = beneath / cos - radius_exit;
-        let (bend, _) =
-            create_bend_straight(&tool, 5.0, radius_this_seg, (180.0 - 2.0 * angle).to_radians(), false, w, bs, 20.0);
+        let (bend, _) = create_bend_straight(
+            &tool,
+            5.0,
+            radius_this_seg,
+            (180.0 - 2.0 * angle).to_radians(),
+            false,
+            w,
+            bs,
+            20.0,
+        );
         let was = ctx.check;
         ctx.check = false;
         ctx.create_road_from(bend, n, &segment, Style::default());
@@ -1126,7 +1471,11 @@ impl Block {
 fn set_ring_types(ctx: &mut Ctx, road: &RoadId, n: usize) {
     if let Some(lanes) = ctx.net.lanes_mut(road) {
         for (k, lane) in lanes.iter_mut().enumerate() {
-            lane.line_types = if k + 1 == n { [LineType::None, LineType::Side] } else { [LineType::None; 2] };
+            lane.line_types = if k + 1 == n {
+                [LineType::None, LineType::Side]
+            } else {
+                [LineType::None; 2]
+            };
         }
     }
 }
@@ -1138,17 +1487,28 @@ mod tests {
     #[test]
     fn first_block_layout() {
         let b = Block::first(3.5, 3, 50.0);
-        let lanes = b.network.lanes(&RoadId::new(">", ">>")).expect("spawn road");
+        let lanes = b
+            .network
+            .lanes(&RoadId::new(">", ">>"))
+            .expect("spawn road");
         assert_eq!(lanes.len(), 3);
         for (i, l) in lanes.iter().enumerate() {
             let y = (2 - i) as f64 * 3.5;
             assert!((l.start()[1] - y).abs() < 1e-12 && (l.end()[0] - 10.0).abs() < 1e-12);
         }
-        assert_eq!(lanes[0].line_types, [LineType::Continuous, LineType::Broken]);
+        assert_eq!(
+            lanes[0].line_types,
+            [LineType::Continuous, LineType::Broken]
+        );
         assert_eq!(lanes[0].line_colors[0], LineColor::Yellow);
         assert_eq!(lanes[2].line_types, [LineType::Broken, LineType::Side]);
-        let opp = b.network.lanes(&RoadId::new("->>", "->")).expect("opposite road");
-        assert!((opp[0].start()[1] - 10.5).abs() < 1e-12 && (opp[2].start()[1] - 17.5).abs() < 1e-12);
+        let opp = b
+            .network
+            .lanes(&RoadId::new("->>", "->"))
+            .expect("opposite road");
+        assert!(
+            (opp[0].start()[1] - 10.5).abs() < 1e-12 && (opp[2].start()[1] - 17.5).abs() < 1e-12
+        );
         assert!((opp[0].start()[0] - 10.0).abs() < 1e-12);
         let main = b.network.lanes(&RoadId::new(">>", ">>>")).expect("road 2");
         assert!((main[0].length() - 40.0).abs() < 1e-12);

@@ -250,7 +250,9 @@ impl Lane {
     /// The lane's shape.
     pub fn kind(&self) -> LaneKind {
         match &self.geometry {
-            Geometry::Straight { extension: Some(d), .. } => LaneKind::Extending(*d),
+            Geometry::Straight {
+                extension: Some(d), ..
+            } => LaneKind::Extending(*d),
             Geometry::Straight { .. } => LaneKind::Straight,
             Geometry::Circular { .. } => LaneKind::Circular,
         }
@@ -271,10 +273,16 @@ impl Lane {
     /// Width at longitudinal `s` (constant except for extending lanes).
     pub fn width_at(&self, s: f64) -> f64 {
         match &self.geometry {
-            Geometry::Straight { extension: Some(ExtensionDirection::Extend), length, .. } => s / length * self.width,
-            Geometry::Straight { extension: Some(ExtensionDirection::Shrink), length, .. } => {
-                self.width - s / length * self.width
-            }
+            Geometry::Straight {
+                extension: Some(ExtensionDirection::Extend),
+                length,
+                ..
+            } => s / length * self.width,
+            Geometry::Straight {
+                extension: Some(ExtensionDirection::Shrink),
+                length,
+                ..
+            } => self.width - s / length * self.width,
             _ => self.width,
         }
     }
@@ -338,13 +346,21 @@ impl Lane {
 
     /// Whether an arc turns clockwise (to the right); false for straight lanes.
     pub fn is_clockwise(&self) -> bool {
-        matches!(self.geometry, Geometry::Circular { clockwise: true, .. })
+        matches!(
+            self.geometry,
+            Geometry::Circular {
+                clockwise: true,
+                ..
+            }
+        )
     }
 
     /// Unit lateral direction of a straight lane (to the right of its heading).
     pub fn direction_lateral(&self) -> Option<[f64; 2]> {
         match &self.geometry {
-            Geometry::Straight { direction_lateral, .. } => Some(*direction_lateral),
+            Geometry::Straight {
+                direction_lateral, ..
+            } => Some(*direction_lateral),
             _ => None,
         }
     }
@@ -352,11 +368,22 @@ impl Lane {
     /// World position of lane coordinates (`s` metres along, `lateral` metres to the right).
     pub fn position(&self, s: f64, lateral: f64) -> [f64; 2] {
         match &self.geometry {
-            Geometry::Straight { start, direction, direction_lateral, .. } => [
+            Geometry::Straight {
+                start,
+                direction,
+                direction_lateral,
+                ..
+            } => [
                 start[0] + s * direction[0] + lateral * direction_lateral[0],
                 start[1] + s * direction[1] + lateral * direction_lateral[1],
             ],
-            Geometry::Circular { center, radius, start_phase, direction, .. } => {
+            Geometry::Circular {
+                center,
+                radius,
+                start_phase,
+                direction,
+                ..
+            } => {
                 let phi = direction * s / radius + start_phase;
                 let r = radius + lateral * direction;
                 [center[0] + r * phi.cos(), center[1] + r * phi.sin()]
@@ -368,7 +395,12 @@ impl Lane {
     pub fn heading_at(&self, s: f64) -> f64 {
         match &self.geometry {
             Geometry::Straight { heading, .. } => *heading,
-            Geometry::Circular { start_phase, direction, radius, .. } => {
+            Geometry::Circular {
+                start_phase,
+                direction,
+                radius,
+                ..
+            } => {
                 let phi = direction * s / radius + start_phase;
                 phi + PI / 2.0 * direction
             }
@@ -385,12 +417,29 @@ impl Lane {
     /// arcs `s` may be negative or exceed the length for points beyond the ends).
     pub fn local_coordinates(&self, p: [f64; 2]) -> (f64, f64) {
         match &self.geometry {
-            Geometry::Straight { start, direction, direction_lateral, .. } => {
+            Geometry::Straight {
+                start,
+                direction,
+                direction_lateral,
+                ..
+            } => {
                 let dx = p[0] - start[0];
                 let dy = p[1] - start[1];
-                (dx * direction[0] + dy * direction[1], dx * direction_lateral[0] + dy * direction_lateral[1])
+                (
+                    dx * direction[0] + dy * direction[1],
+                    dx * direction_lateral[0] + dy * direction_lateral[1],
+                )
             }
-            Geometry::Circular { center, radius, start_phase, clockwise, end_phase, direction, length, .. } => {
+            Geometry::Circular {
+                center,
+                radius,
+                start_phase,
+                clockwise,
+                end_phase,
+                direction,
+                length,
+                ..
+            } => {
                 let dx = p[0] - center[0];
                 let dy = p[1] - center[1];
                 let abs_phase = wrap_to_pi(dy.atan2(dx));
@@ -399,10 +448,18 @@ impl Lane {
                 let d_start = wrap_to_pi(abs_phase - sp).abs();
                 let d_end = wrap_to_pi(abs_phase - ep).abs();
                 let s = if d_start > d_end {
-                    let diff = if *clockwise { end_phase - abs_phase } else { abs_phase - end_phase };
+                    let diff = if *clockwise {
+                        end_phase - abs_phase
+                    } else {
+                        abs_phase - end_phase
+                    };
                     wrap_to_pi(diff) * radius + length
                 } else {
-                    let diff = if *clockwise { start_phase - abs_phase } else { abs_phase - start_phase };
+                    let diff = if *clockwise {
+                        start_phase - abs_phase
+                    } else {
+                        abs_phase - start_phase
+                    };
                     wrap_to_pi(diff) * radius
                 };
                 let lateral = direction * (norm(dx, dy) - radius);
@@ -453,7 +510,10 @@ impl Lane {
     /// without `update_properties()`. Circular lanes are returned unchanged.
     pub(crate) fn with_start_end_keep_props(&self, start: [f64; 2], end: [f64; 2]) -> Lane {
         let mut l = self.clone();
-        if let Geometry::Straight { start: s, end: e, .. } = &mut l.geometry {
+        if let Geometry::Straight {
+            start: s, end: e, ..
+        } = &mut l.geometry
+        {
             *s = start;
             *e = end;
         }
@@ -476,7 +536,14 @@ impl Lane {
     /// phases kept). Straight lanes are returned unchanged.
     pub(crate) fn with_radius(&self, new_radius: f64) -> Lane {
         let mut l = self.clone();
-        if let Geometry::Circular { radius, start_phase, end_phase, length, .. } = &mut l.geometry {
+        if let Geometry::Circular {
+            radius,
+            start_phase,
+            end_phase,
+            length,
+            ..
+        } = &mut l.geometry
+        {
             *radius = new_radius;
             *length = (new_radius * (*end_phase - *start_phase)).abs();
         }
@@ -484,11 +551,24 @@ impl Lane {
     }
 
     /// Points used by MetaDrive's `get_lanes_bounding_box` for one side of a road.
-    pub(crate) fn contour_points(&self, lateral_dir: f64, extra_lateral: f64, out: &mut Vec<[f64; 2]>) {
+    pub(crate) fn contour_points(
+        &self,
+        lateral_dir: f64,
+        extra_lateral: f64,
+        out: &mut Vec<[f64; 2]>,
+    ) {
         let len = self.length();
         out.push(self.position(0.1, lateral_dir * (self.width / 2.0 + extra_lateral)));
         out.push(self.position(len - 0.1, lateral_dir * (self.width / 2.0 + extra_lateral)));
-        if let Geometry::Circular { center, radius, start_phase, clockwise, end_phase, direction, .. } = &self.geometry
+        if let Geometry::Circular {
+            center,
+            radius,
+            start_phase,
+            clockwise,
+            end_phase,
+            direction,
+            ..
+        } = &self.geometry
         {
             let pi_2 = PI / 2.0;
             let mut sp = py_floordiv(*start_phase, pi_2) * pi_2;
@@ -507,7 +587,11 @@ impl Lane {
     }
 }
 
-fn straight_geometry(start: [f64; 2], end: [f64; 2], extension: Option<ExtensionDirection>) -> Geometry {
+fn straight_geometry(
+    start: [f64; 2],
+    end: [f64; 2],
+    extension: Option<ExtensionDirection>,
+) -> Geometry {
     let dx = end[0] - start[0];
     let dy = end[1] - start[1];
     let length = norm(dx, dy);
@@ -583,7 +667,10 @@ mod tests {
         let s = l.length() / 2.0;
         assert!(close(l.heading_at(s), PI / 6.0));
         let p = l.position(0.0, 1.0);
-        assert!(close(p[1], -1.0), "right of a left turn is away from the centre");
+        assert!(
+            close(p[1], -1.0),
+            "right of a left turn is away from the centre"
+        );
         for &(s, r) in &[(0.0, 0.0), (3.0, -1.5), (9.0, 1.7)] {
             let (s2, r2) = l.local_coordinates(l.position(s, r));
             assert!(close(s, s2) && close(r, r2), "{s} {r} -> {s2} {r2}");
@@ -599,7 +686,10 @@ mod tests {
         let l = Lane::circular([0.0, 0.0], 20.0, 3.0, 1.0, false, 3.5, B);
         for &(s, r) in &[(0.5, 0.0), (10.0, 1.0), (19.5, -1.0)] {
             let (s2, r2) = l.local_coordinates(l.position(s, r));
-            assert!((s - s2).abs() < 1e-9 && (r - r2).abs() < 1e-9, "{s} {r} -> {s2} {r2}");
+            assert!(
+                (s - s2).abs() < 1e-9 && (r - r2).abs() < 1e-9,
+                "{s} {r} -> {s2} {r2}"
+            );
         }
     }
 
@@ -622,7 +712,13 @@ mod tests {
 
     #[test]
     fn names_round_trip() {
-        for t in [LineType::None, LineType::Broken, LineType::Continuous, LineType::Side, LineType::Guardrail] {
+        for t in [
+            LineType::None,
+            LineType::Broken,
+            LineType::Continuous,
+            LineType::Side,
+            LineType::Guardrail,
+        ] {
             assert_eq!(LineType::from_fixture_name(t.fixture_name()), Some(t));
         }
         for c in [LineColor::Grey, LineColor::Yellow] {

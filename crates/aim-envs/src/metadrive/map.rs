@@ -82,7 +82,12 @@ pub struct MapConfig {
 impl Default for MapConfig {
     /// `SafeMetaDriveEnv`'s maps: 3 blocks, 3 lanes of 3.5 m, first block 50 m.
     fn default() -> MapConfig {
-        MapConfig { layout: MapLayout::BlockNum(3), lane_num: 3, lane_width: 3.5, exit_length: 50.0 }
+        MapConfig {
+            layout: MapLayout::BlockNum(3),
+            lane_num: 3,
+            lane_width: 3.5,
+            exit_length: 50.0,
+        }
     }
 }
 
@@ -183,7 +188,9 @@ impl Map {
             MapLayout::Sequence(s) => {
                 let seq = s
                     .chars()
-                    .map(|c| BlockType::from_id(c).ok_or_else(|| MapError::UnknownBlock(c.to_string())))
+                    .map(|c| {
+                        BlockType::from_id(c).ok_or_else(|| MapError::UnknownBlock(c.to_string()))
+                    })
                     .collect::<Result<Vec<_>, _>>()?;
                 (seq.len() + 1, Some(seq))
             }
@@ -193,7 +200,9 @@ impl Map {
         loop {
             iterations += 1;
             if iterations > 100_000 {
-                return Err(MapError::Generation(format!("seed {seed}: no layout found")));
+                return Err(MapError::Generation(format!(
+                    "seed {seed}: no layout found"
+                )));
             }
             match step {
                 Step::Forward => {
@@ -205,7 +214,9 @@ impl Map {
                         None => {
                             let p: Vec<f64> = BLOCK_DIST.iter().map(|x| x.1).collect();
                             let i = rng.choice_weighted(&p);
-                            BLOCK_DIST[i].0.ok_or_else(|| MapError::Generation("zero-weight block drawn".into()))?
+                            BLOCK_DIST[i].0.ok_or_else(|| {
+                                MapError::Generation("zero-weight block drawn".into())
+                            })?
                         }
                     };
                     let last = blocks.len() - 1;
@@ -221,16 +232,24 @@ impl Map {
                     step = if ok { Step::Forward } else { Step::Destruct };
                 }
                 Step::Destruct => {
-                    let b = blocks.last_mut().ok_or_else(|| MapError::Generation("no block".into()))?;
+                    let b = blocks
+                        .last_mut()
+                        .ok_or_else(|| MapError::Generation("no block".into()))?;
                     b.destruct(&mut global);
-                    step = if b.trials() < MAX_TRIAL { Step::Sibling } else { Step::Back };
+                    step = if b.trials() < MAX_TRIAL {
+                        Step::Sibling
+                    } else {
+                        Step::Back
+                    };
                 }
                 Step::Sibling => {
                     if blocks.len() == 1 {
                         step = Step::Forward;
                         continue;
                     }
-                    let b = blocks.last_mut().ok_or_else(|| MapError::Generation("no block".into()))?;
+                    let b = blocks
+                        .last_mut()
+                        .ok_or_else(|| MapError::Generation("no block".into()))?;
                     if b.trials() < MAX_TRIAL {
                         let ok = b.construct(&mut global);
                         step = if ok { Step::Forward } else { Step::Destruct };
@@ -248,27 +267,44 @@ impl Map {
             }
         }
         let ego = ego_spawn(seed, config, &blocks, &global)?;
-        Ok(Map { seed: Some(seed), config: config.clone(), blocks, network: global, ego, objects: Vec::new(), traffic: Vec::new() })
+        Ok(Map {
+            seed: Some(seed),
+            config: config.clone(),
+            blocks,
+            network: global,
+            ego,
+            objects: Vec::new(),
+            traffic: Vec::new(),
+        })
     }
 
     /// Rebuilds a map from its block list (types, previous-socket names, parameters) without
     /// overlap checks or random draws, as upstream's `_config_generate` does.
-    pub fn from_block_specs(specs: &[BlockSpec], config: &MapConfig) -> Result<(Vec<Block>, RoadNetwork), MapError> {
+    pub fn from_block_specs(
+        specs: &[BlockSpec],
+        config: &MapConfig,
+    ) -> Result<(Vec<Block>, RoadNetwork), MapError> {
         let mut global = RoadNetwork::new();
         let first = Block::first(config.lane_width, config.lane_num, config.exit_length);
         global.merge(&first.network);
         let mut blocks = vec![first];
         for (i, spec) in specs.iter().enumerate().skip(1) {
-            let prev = blocks.last_mut().ok_or_else(|| MapError::Format("no first block".into()))?;
+            let prev = blocks
+                .last_mut()
+                .ok_or_else(|| MapError::Format("no first block".into()))?;
             let si = match &spec.pre_socket {
                 Some(name) => prev
                     .sockets
                     .iter()
                     .position(|s| &s.index == name)
-                    .ok_or_else(|| MapError::Format(format!("block {}: unknown socket {name}", spec.name)))?,
+                    .ok_or_else(|| {
+                        MapError::Format(format!("block {}: unknown socket {name}", spec.name))
+                    })?,
                 None => 0,
             };
-            let socket: Socket = prev.take_socket(si).ok_or_else(|| MapError::Format("missing socket".into()))?;
+            let socket: Socket = prev
+                .take_socket(si)
+                .ok_or_else(|| MapError::Format("missing socket".into()))?;
             let mut b = Block::with_params(spec.block_type, i, socket, spec.params.clone());
             b.build(&mut global, false);
             blocks.push(b);
@@ -316,16 +352,25 @@ impl Map {
                         })
                     })
                     .collect::<Result<Vec<_>, MapError>>()?;
-                Ok(TrafficGroup { trigger_road: road_id(t.get("trigger_road"))?, vehicles })
+                Ok(TrafficGroup {
+                    trigger_road: road_id(t.get("trigger_road"))?,
+                    vehicles,
+                })
             })
             .collect::<Result<Vec<_>, MapError>>()?;
-        let e = v.get("ego").ok_or_else(|| MapError::Format("missing ego".into()))?;
+        let e = v
+            .get("ego")
+            .ok_or_else(|| MapError::Format("missing ego".into()))?;
         let checkpoints = e
             .get("checkpoints")
             .and_then(Value::as_array)
             .ok_or_else(|| MapError::Format("missing ego.checkpoints".into()))?
             .iter()
-            .map(|c| c.as_str().map(String::from).ok_or_else(|| MapError::Format("checkpoint not a string".into())))
+            .map(|c| {
+                c.as_str()
+                    .map(String::from)
+                    .ok_or_else(|| MapError::Format("checkpoint not a string".into()))
+            })
             .collect::<Result<Vec<_>, _>>()?;
         let ego = EgoSpawn {
             spawn_lane: lane_index(e.get("spawn_lane"))?,
@@ -339,7 +384,15 @@ impl Map {
             max_engine_force: e.get("max_engine_force").and_then(Value::as_f64),
             max_brake_force: e.get("max_brake_force").and_then(Value::as_f64),
         };
-        Ok(Map { seed: None, config, blocks, network, ego, objects, traffic })
+        Ok(Map {
+            seed: None,
+            config,
+            blocks,
+            network,
+            ego,
+            objects,
+            traffic,
+        })
     }
 
     /// The lane the ego spawns on.
@@ -362,13 +415,23 @@ pub struct BlockSpec {
 }
 
 /// The ego spawn and route of a generated map.
-fn ego_spawn(seed: u64, config: &MapConfig, blocks: &[Block], network: &RoadNetwork) -> Result<EgoSpawn, MapError> {
-    let lane_id = RandomState::from_metadrive_seed(seed).randint(0, config.lane_num as i64) as usize;
+fn ego_spawn(
+    seed: u64,
+    config: &MapConfig,
+    blocks: &[Block],
+    network: &RoadNetwork,
+) -> Result<EgoSpawn, MapError> {
+    let lane_id =
+        RandomState::from_metadrive_seed(seed).randint(0, config.lane_num as i64) as usize;
     let spawn_lane = LaneIndex::new(">", ">>", lane_id);
-    let lane = network.lane(&spawn_lane).ok_or_else(|| MapError::Generation("no spawn lane".into()))?;
+    let lane = network
+        .lane(&spawn_lane)
+        .ok_or_else(|| MapError::Generation("no spawn lane".into()))?;
     let position = lane.position(EGO_SPAWN_LONGITUDE, 0.0);
     let heading = lane.heading_at(EGO_SPAWN_LONGITUDE);
-    let last = blocks.last().ok_or_else(|| MapError::Generation("no blocks".into()))?;
+    let last = blocks
+        .last()
+        .ok_or_else(|| MapError::Generation("no blocks".into()))?;
     let sockets = &last.sockets;
     if sockets.is_empty() {
         return Err(MapError::Generation("last block has no socket".into()));
@@ -378,40 +441,70 @@ fn ego_spawn(seed: u64, config: &MapConfig, blocks: &[Block], network: &RoadNetw
     let destination = socket.positive.to.clone();
     let route = Route::find(network, &spawn_lane, &destination)
         .ok_or_else(|| MapError::Generation(format!("no route to {destination}")))?;
-    Ok(EgoSpawn { spawn_lane, position, heading, route, max_engine_force: None, max_brake_force: None })
+    Ok(EgoSpawn {
+        spawn_lane,
+        position,
+        heading,
+        route,
+        max_engine_force: None,
+        max_brake_force: None,
+    })
 }
 
 fn arr<'a>(v: &'a Value, key: &str) -> Result<&'a Vec<Value>, MapError> {
-    v.get(key).and_then(Value::as_array).ok_or_else(|| MapError::Format(format!("missing array {key:?}")))
+    v.get(key)
+        .and_then(Value::as_array)
+        .ok_or_else(|| MapError::Format(format!("missing array {key:?}")))
 }
 
 fn num(v: &Value, key: &str) -> Result<f64, MapError> {
-    v.get(key).and_then(Value::as_f64).ok_or_else(|| MapError::Format(format!("missing number {key:?}")))
+    v.get(key)
+        .and_then(Value::as_f64)
+        .ok_or_else(|| MapError::Format(format!("missing number {key:?}")))
 }
 
 fn string(v: &Value, key: &str) -> Result<String, MapError> {
-    v.get(key).and_then(Value::as_str).map(String::from).ok_or_else(|| MapError::Format(format!("missing string {key:?}")))
+    v.get(key)
+        .and_then(Value::as_str)
+        .map(String::from)
+        .ok_or_else(|| MapError::Format(format!("missing string {key:?}")))
 }
 
 fn point(v: Option<&Value>) -> Result<[f64; 2], MapError> {
-    let a = v.and_then(Value::as_array).ok_or_else(|| MapError::Format("missing point".into()))?;
-    match (a.first().and_then(Value::as_f64), a.get(1).and_then(Value::as_f64)) {
+    let a = v
+        .and_then(Value::as_array)
+        .ok_or_else(|| MapError::Format("missing point".into()))?;
+    match (
+        a.first().and_then(Value::as_f64),
+        a.get(1).and_then(Value::as_f64),
+    ) {
         (Some(x), Some(y)) if a.len() == 2 => Ok([x, y]),
         _ => Err(MapError::Format("point is not [x, y]".into())),
     }
 }
 
 fn road_id(v: Option<&Value>) -> Result<RoadId, MapError> {
-    let a = v.and_then(Value::as_array).ok_or_else(|| MapError::Format("missing road".into()))?;
-    match (a.first().and_then(Value::as_str), a.get(1).and_then(Value::as_str)) {
+    let a = v
+        .and_then(Value::as_array)
+        .ok_or_else(|| MapError::Format("missing road".into()))?;
+    match (
+        a.first().and_then(Value::as_str),
+        a.get(1).and_then(Value::as_str),
+    ) {
         (Some(f), Some(t)) => Ok(RoadId::new(f, t)),
         _ => Err(MapError::Format("road is not [from, to]".into())),
     }
 }
 
 fn lane_index(v: Option<&Value>) -> Result<LaneIndex, MapError> {
-    let a = v.and_then(Value::as_array).ok_or_else(|| MapError::Format("missing lane index".into()))?;
-    match (a.first().and_then(Value::as_str), a.get(1).and_then(Value::as_str), a.get(2).and_then(Value::as_u64)) {
+    let a = v
+        .and_then(Value::as_array)
+        .ok_or_else(|| MapError::Format("missing lane index".into()))?;
+    match (
+        a.first().and_then(Value::as_str),
+        a.get(1).and_then(Value::as_str),
+        a.get(2).and_then(Value::as_u64),
+    ) {
         (Some(f), Some(t), Some(i)) => Ok(LaneIndex::new(f, t, i as usize)),
         _ => Err(MapError::Format("lane index is not [from, to, i]".into())),
     }
@@ -432,7 +525,9 @@ fn parse_block_specs(v: &Value) -> Result<Vec<BlockSpec>, MapError> {
                 Some(m) => m
                     .iter()
                     .map(|(k, x)| {
-                        x.as_f64().map(|f| (k.clone(), f)).ok_or_else(|| MapError::Format(format!("parameter {k} not a number")))
+                        x.as_f64()
+                            .map(|f| (k.clone(), f))
+                            .ok_or_else(|| MapError::Format(format!("parameter {k} not a number")))
                     })
                     .collect::<Result<BTreeMap<_, _>, _>>()?,
                 None => BTreeMap::new(),
@@ -440,7 +535,10 @@ fn parse_block_specs(v: &Value) -> Result<Vec<BlockSpec>, MapError> {
             Ok(BlockSpec {
                 block_type,
                 name: string(b, "name")?,
-                pre_socket: b.get("pre_socket").and_then(Value::as_str).map(String::from),
+                pre_socket: b
+                    .get("pre_socket")
+                    .and_then(Value::as_str)
+                    .map(String::from),
                 params,
             })
         })
@@ -448,7 +546,9 @@ fn parse_block_specs(v: &Value) -> Result<Vec<BlockSpec>, MapError> {
 }
 
 fn line_pair<T>(v: Option<&Value>, parse: fn(&str) -> Option<T>) -> Result<[T; 2], MapError> {
-    let a = v.and_then(Value::as_array).ok_or_else(|| MapError::Format("missing line pair".into()))?;
+    let a = v
+        .and_then(Value::as_array)
+        .ok_or_else(|| MapError::Format("missing line pair".into()))?;
     let get = |i: usize| {
         a.get(i)
             .and_then(Value::as_str)
@@ -465,21 +565,38 @@ fn parse_lane(l: &Value) -> Result<(LaneIndex, Lane), MapError> {
     let line_colors = line_pair(l.get("line_colors"), LineColor::from_fixture_name)?;
     let kind = string(l, "kind")?;
     let mut lane = match kind.as_str() {
-        "straight" => Lane::straight(point(l.get("start"))?, point(l.get("end"))?, width, line_types),
+        "straight" => Lane::straight(
+            point(l.get("start"))?,
+            point(l.get("end"))?,
+            width,
+            line_types,
+        ),
         "extending" => {
             let d = match l.get("direction").and_then(Value::as_str) {
                 Some("EXTEND") => ExtensionDirection::Extend,
                 Some("SHRINK") => ExtensionDirection::Shrink,
-                other => return Err(MapError::Format(format!("bad extension direction {other:?}"))),
+                other => {
+                    return Err(MapError::Format(format!(
+                        "bad extension direction {other:?}"
+                    )))
+                }
             };
-            Lane::extending(d, point(l.get("start"))?, point(l.get("end"))?, width, line_types)
+            Lane::extending(
+                d,
+                point(l.get("start"))?,
+                point(l.get("end"))?,
+                width,
+                line_types,
+            )
         }
         "circular" => Lane::circular(
             point(l.get("center"))?,
             num(l, "radius")?,
             num(l, "start_phase")?,
             num(l, "angle")?,
-            l.get("clockwise").and_then(Value::as_bool).ok_or_else(|| MapError::Format("missing clockwise".into()))?,
+            l.get("clockwise")
+                .and_then(Value::as_bool)
+                .ok_or_else(|| MapError::Format("missing clockwise".into()))?,
             width,
             line_types,
         ),
@@ -502,7 +619,11 @@ pub struct Mismatch {
 
 impl std::fmt::Display for Mismatch {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(f, "{}: expected {}, got {}", self.what, self.expected, self.got)
+        write!(
+            f,
+            "{}: expected {}, got {}",
+            self.what, self.expected, self.got
+        )
     }
 }
 
@@ -511,8 +632,17 @@ pub const POSITION_TOL: f64 = 1e-3;
 /// Relative tolerance of [`compare`] for block parameters.
 pub const PARAM_REL_TOL: f64 = 1e-4;
 
-fn mm(out: &mut Vec<Mismatch>, what: impl Into<String>, expected: impl std::fmt::Debug, got: impl std::fmt::Debug) {
-    out.push(Mismatch { what: what.into(), expected: format!("{expected:?}"), got: format!("{got:?}") });
+fn mm(
+    out: &mut Vec<Mismatch>,
+    what: impl Into<String>,
+    expected: impl std::fmt::Debug,
+    got: impl std::fmt::Debug,
+) {
+    out.push(Mismatch {
+        what: what.into(),
+        expected: format!("{expected:?}"),
+        got: format!("{got:?}"),
+    });
 }
 
 fn pt_close(a: [f64; 2], b: [f64; 2]) -> bool {
@@ -527,11 +657,21 @@ fn pt_close(a: [f64; 2], b: [f64; 2]) -> bool {
 pub fn compare(generated: &Map, fixture: &Map) -> Vec<Mismatch> {
     let mut out = Vec::new();
     if generated.blocks.len() != fixture.blocks.len() {
-        mm(&mut out, "block count", fixture.blocks.len(), generated.blocks.len());
+        mm(
+            &mut out,
+            "block count",
+            fixture.blocks.len(),
+            generated.blocks.len(),
+        );
     }
     for (i, (g, f)) in generated.blocks.iter().zip(&fixture.blocks).enumerate() {
         if g.block_type != f.block_type {
-            mm(&mut out, format!("block {i} type"), f.block_type.id(), g.block_type.id());
+            mm(
+                &mut out,
+                format!("block {i} type"),
+                f.block_type.id(),
+                g.block_type.id(),
+            );
             continue;
         }
         let gp = g.pre_socket.as_ref().map(|s| s.index.clone());
@@ -549,11 +689,18 @@ pub fn compare(generated: &Map, fixture: &Map) -> Vec<Mismatch> {
     // lanes, matched by index (decoration lanes by order)
     let mut g_lanes: BTreeMap<(LaneIndex, usize), &Lane> = BTreeMap::new();
     let mut f_lanes: BTreeMap<(LaneIndex, usize), &Lane> = BTreeMap::new();
-    for (map, dst) in [(&generated.network, &mut g_lanes), (&fixture.network, &mut f_lanes)] {
+    for (map, dst) in [
+        (&generated.network, &mut g_lanes),
+        (&fixture.network, &mut f_lanes),
+    ] {
         let mut seen: BTreeMap<LaneIndex, usize> = BTreeMap::new();
         for (r, lanes) in map.roads() {
             for (i, l) in lanes.iter().enumerate() {
-                let idx = if r.is_decoration() { r.lane(0) } else { r.lane(i) };
+                let idx = if r.is_decoration() {
+                    r.lane(0)
+                } else {
+                    r.lane(i)
+                };
                 let n = seen.entry(idx.clone()).or_insert(0);
                 dst.insert((idx, *n), l);
                 *n += 1;
@@ -570,7 +717,12 @@ pub fn compare(generated: &Map, fixture: &Map) -> Vec<Mismatch> {
     }
     for k in g_lanes.keys() {
         if !f_lanes.contains_key(k) {
-            mm(&mut out, format!("lane {}#{} presence", k.0, k.1), "absent", "present");
+            mm(
+                &mut out,
+                format!("lane {}#{} presence", k.0, k.1),
+                "absent",
+                "present",
+            );
         }
     }
     let (ge, fe) = (&generated.ego, &fixture.ego);
@@ -581,13 +733,28 @@ pub fn compare(generated: &Map, fixture: &Map) -> Vec<Mismatch> {
         mm(&mut out, "ego position", fe.position, ge.position);
     }
     if ge.route.checkpoints != fe.route.checkpoints {
-        mm(&mut out, "ego checkpoints", &fe.route.checkpoints, &ge.route.checkpoints);
+        mm(
+            &mut out,
+            "ego checkpoints",
+            &fe.route.checkpoints,
+            &ge.route.checkpoints,
+        );
     }
     if (ge.route.total_length - fe.route.total_length).abs() > 0.01 {
-        mm(&mut out, "ego route_total_length", fe.route.total_length, ge.route.total_length);
+        mm(
+            &mut out,
+            "ego route_total_length",
+            fe.route.total_length,
+            ge.route.total_length,
+        );
     }
     if ge.route.final_lane != fe.route.final_lane {
-        mm(&mut out, "ego final_lane", &fe.route.final_lane, &ge.route.final_lane);
+        mm(
+            &mut out,
+            "ego final_lane",
+            &fe.route.final_lane,
+            &ge.route.final_lane,
+        );
     }
     out
 }
@@ -604,10 +771,20 @@ fn compare_lane(out: &mut Vec<Mismatch>, name: &str, g: &Lane, f: &Lane) {
         mm(out, format!("{name} length"), f.length(), g.length());
     }
     if g.line_types != f.line_types {
-        mm(out, format!("{name} line_types"), f.line_types, g.line_types);
+        mm(
+            out,
+            format!("{name} line_types"),
+            f.line_types,
+            g.line_types,
+        );
     }
     if g.line_colors != f.line_colors {
-        mm(out, format!("{name} line_colors"), f.line_colors, g.line_colors);
+        mm(
+            out,
+            format!("{name} line_colors"),
+            f.line_colors,
+            g.line_colors,
+        );
     }
     if !pt_close(g.start(), f.start()) {
         mm(out, format!("{name} start"), f.start(), g.start());
@@ -625,7 +802,12 @@ fn compare_lane(out: &mut Vec<Mismatch>, name: &str, g: &Lane, f: &Lane) {
             mm(out, format!("{name} radius"), f.radius(), g.radius());
         }
         if g.is_clockwise() != f.is_clockwise() {
-            mm(out, format!("{name} clockwise"), f.is_clockwise(), g.is_clockwise());
+            mm(
+                out,
+                format!("{name} clockwise"),
+                f.is_clockwise(),
+                g.is_clockwise(),
+            );
         }
         if (g.angle() - f.angle()).abs() > 1e-6 {
             mm(out, format!("{name} angle"), f.angle(), g.angle());
@@ -642,17 +824,58 @@ pub struct SeedCheck {
     pub mismatches: Vec<Mismatch>,
 }
 
+impl SeedCheck {
+    /// Whether the seed matched.
+    pub fn passed(&self) -> bool {
+        self.mismatches.is_empty()
+    }
+}
+
+impl std::fmt::Display for SeedCheck {
+    /// `seed S: ok` or `seed S: K mismatches; first: ...` (at most three listed).
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        if self.mismatches.is_empty() {
+            return write!(f, "seed {}: ok", self.seed);
+        }
+        let first: Vec<String> = self
+            .mismatches
+            .iter()
+            .take(3)
+            .map(|m| m.to_string())
+            .collect();
+        write!(
+            f,
+            "seed {}: {} mismatches; first: {}",
+            self.seed,
+            self.mismatches.len(),
+            first.join("; ")
+        )
+    }
+}
+
 /// Generates every seed of a fixture file (an object keyed by seed) and compares it with the
 /// recorded map; a map that fails to generate or load is reported as one mismatch.
 pub fn check_fixture_maps(file: &Value, config: &MapConfig) -> Result<Vec<SeedCheck>, MapError> {
-    let obj = file.as_object().ok_or_else(|| MapError::Format("fixture file is not an object keyed by seed".into()))?;
+    let obj = file
+        .as_object()
+        .ok_or_else(|| MapError::Format("fixture file is not an object keyed by seed".into()))?;
     let mut out = Vec::new();
     for (k, v) in obj {
-        let seed: u64 = k.parse().map_err(|_| MapError::Format(format!("key {k:?} is not a seed")))?;
+        let seed: u64 = k
+            .parse()
+            .map_err(|_| MapError::Format(format!("key {k:?} is not a seed")))?;
         let mismatches = match (Map::generate(seed, config), Map::from_fixture_json(v)) {
             (Ok(g), Ok(f)) => compare(&g, &f),
-            (Err(e), _) => vec![Mismatch { what: "generation".into(), expected: "a map".into(), got: e.to_string() }],
-            (_, Err(e)) => vec![Mismatch { what: "fixture".into(), expected: "a map".into(), got: e.to_string() }],
+            (Err(e), _) => vec![Mismatch {
+                what: "generation".into(),
+                expected: "a map".into(),
+                got: e.to_string(),
+            }],
+            (_, Err(e)) => vec![Mismatch {
+                what: "fixture".into(),
+                expected: "a map".into(),
+                got: e.to_string(),
+            }],
         };
         out.push(SeedCheck { seed, mismatches });
     }
@@ -666,7 +889,10 @@ mod tests {
 
     #[test]
     fn sequence_layout_builds() {
-        let cfg = MapConfig { layout: MapLayout::Sequence("COT".into()), ..MapConfig::default() };
+        let cfg = MapConfig {
+            layout: MapLayout::Sequence("COT".into()),
+            ..MapConfig::default()
+        };
         let m = Map::generate(0, &cfg).expect("map");
         let ids: String = m.blocks.iter().map(|b| b.block_type.id()).collect();
         assert_eq!(ids, "ICOT");
@@ -676,7 +902,13 @@ mod tests {
 
     #[test]
     fn unknown_block_id_is_an_error() {
-        let cfg = MapConfig { layout: MapLayout::Sequence("CZ".into()), ..MapConfig::default() };
-        assert!(matches!(Map::generate(0, &cfg), Err(MapError::UnknownBlock(_))));
+        let cfg = MapConfig {
+            layout: MapLayout::Sequence("CZ".into()),
+            ..MapConfig::default()
+        };
+        assert!(matches!(
+            Map::generate(0, &cfg),
+            Err(MapError::UnknownBlock(_))
+        ));
     }
 }

@@ -27,7 +27,10 @@ pub struct RoadId {
 impl RoadId {
     /// A road from `from` to `to`.
     pub fn new(from: impl Into<String>, to: impl Into<String>) -> RoadId {
-        RoadId { from: from.into(), to: to.into() }
+        RoadId {
+            from: from.into(),
+            to: to.into(),
+        }
     }
 
     /// The opposite-direction road (`Road.__neg__`): `A -> B` becomes `-B -> -A` and back.
@@ -50,7 +53,11 @@ impl RoadId {
 
     /// The index of lane `id` on this road.
     pub fn lane(&self, id: usize) -> LaneIndex {
-        LaneIndex { from: self.from.clone(), to: self.to.clone(), id }
+        LaneIndex {
+            from: self.from.clone(),
+            to: self.to.clone(),
+            id,
+        }
     }
 }
 
@@ -74,7 +81,11 @@ pub struct LaneIndex {
 impl LaneIndex {
     /// A lane index.
     pub fn new(from: impl Into<String>, to: impl Into<String>, id: usize) -> LaneIndex {
-        LaneIndex { from: from.into(), to: to.into(), id }
+        LaneIndex {
+            from: from.into(),
+            to: to.into(),
+            id,
+        }
     }
 
     /// The road this lane belongs to.
@@ -89,10 +100,13 @@ impl std::fmt::Display for LaneIndex {
     }
 }
 
+/// The roads starting at one node: `(end node, lanes)` in insertion order.
+type Outgoing = Vec<(String, Vec<Lane>)>;
+
 /// Roads grouped by start node, both levels in insertion order.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct RoadNetwork {
-    graph: Vec<(String, Vec<(String, Vec<Lane>)>)>,
+    graph: Vec<(String, Outgoing)>,
 }
 
 impl RoadNetwork {
@@ -101,18 +115,18 @@ impl RoadNetwork {
         RoadNetwork::default()
     }
 
-    fn from_pos(&self, from: &str) -> Option<usize> {
+    fn node_pos(&self, from: &str) -> Option<usize> {
         self.graph.iter().position(|(f, _)| f == from)
     }
 
     /// Whether `node` starts at least one road.
     pub fn has_node(&self, node: &str) -> bool {
-        self.from_pos(node).is_some()
+        self.node_pos(node).is_some()
     }
 
     /// Appends a lane to road `from -> to` (creating the road if needed).
     pub fn add_lane(&mut self, from: &str, to: &str, lane: Lane) {
-        let fi = match self.from_pos(from) {
+        let fi = match self.node_pos(from) {
             Some(i) => i,
             None => {
                 self.graph.push((from.to_string(), Vec::new()));
@@ -140,14 +154,22 @@ impl RoadNetwork {
 
     /// The lanes of road `from -> to`.
     pub fn lanes_between(&self, from: &str, to: &str) -> Option<&[Lane]> {
-        let fi = self.from_pos(from)?;
-        self.graph[fi].1.iter().find(|(t, _)| t == to).map(|(_, l)| l.as_slice())
+        let fi = self.node_pos(from)?;
+        self.graph[fi]
+            .1
+            .iter()
+            .find(|(t, _)| t == to)
+            .map(|(_, l)| l.as_slice())
     }
 
     /// Mutable lanes of a road.
     pub fn lanes_mut(&mut self, road: &RoadId) -> Option<&mut Vec<Lane>> {
-        let fi = self.from_pos(&road.from)?;
-        self.graph[fi].1.iter_mut().find(|(t, _)| *t == road.to).map(|(_, l)| l)
+        let fi = self.node_pos(&road.from)?;
+        self.graph[fi]
+            .1
+            .iter_mut()
+            .find(|(t, _)| *t == road.to)
+            .map(|(_, l)| l)
     }
 
     /// One lane.
@@ -162,9 +184,10 @@ impl RoadNetwork {
 
     /// All roads with their lanes, in insertion order (decoration included).
     pub fn roads(&self) -> impl Iterator<Item = (RoadId, &[Lane])> + '_ {
-        self.graph
-            .iter()
-            .flat_map(|(f, tos)| tos.iter().map(move |(t, l)| (RoadId::new(f.clone(), t.clone()), l.as_slice())))
+        self.graph.iter().flat_map(|(f, tos)| {
+            tos.iter()
+                .map(move |(t, l)| (RoadId::new(f.clone(), t.clone()), l.as_slice()))
+        })
     }
 
     /// All road ids in insertion order.
@@ -190,7 +213,7 @@ impl RoadNetwork {
 
     /// End nodes of the roads starting at `node`, in insertion order.
     pub fn successors(&self, node: &str) -> Vec<&str> {
-        match self.from_pos(node) {
+        match self.node_pos(node) {
             Some(i) => self.graph[i].1.iter().map(|(t, _)| t.as_str()).collect(),
             None => Vec::new(),
         }
@@ -198,17 +221,23 @@ impl RoadNetwork {
 
     /// Forward (non-negative, non-decoration) roads in insertion order.
     pub fn positive_roads(&self) -> Vec<RoadId> {
-        self.roads().map(|(r, _)| r).filter(|r| !r.is_negative() && !r.is_decoration()).collect()
+        self.roads()
+            .map(|(r, _)| r)
+            .filter(|r| !r.is_negative() && !r.is_decoration())
+            .collect()
     }
 
     /// Opposite-direction roads in insertion order.
     pub fn negative_roads(&self) -> Vec<RoadId> {
-        self.roads().map(|(r, _)| r).filter(|r| r.is_negative() && !r.is_decoration()).collect()
+        self.roads()
+            .map(|(r, _)| r)
+            .filter(|r| r.is_negative() && !r.is_decoration())
+            .collect()
     }
 
     /// Removes a road, and its start node when it starts nothing else (`remove_road`).
     pub fn remove_road(&mut self, road: &RoadId) -> Option<Vec<Lane>> {
-        let fi = self.from_pos(&road.from)?;
+        let fi = self.node_pos(&road.from)?;
         let ti = self.graph[fi].1.iter().position(|(t, _)| *t == road.to)?;
         let (_, lanes) = self.graph[fi].1.remove(ti);
         if self.graph[fi].1.is_empty() {
@@ -221,17 +250,23 @@ impl RoadNetwork {
     /// removing each path as the breadth-first search yields it, as MetaDrive's generator does.
     pub fn remove_all_roads(&mut self, start: &str, goal: &str) -> Vec<Lane> {
         let mut removed = Vec::new();
-        let mut queue: std::collections::VecDeque<(String, Vec<String>)> = std::collections::VecDeque::new();
+        let mut queue: std::collections::VecDeque<(String, Vec<String>)> =
+            std::collections::VecDeque::new();
         queue.push_back((start.to_string(), vec![start.to_string()]));
         while let Some((node, path)) = queue.pop_front() {
-            let nexts: Vec<String> =
-                self.successors(&node).into_iter().filter(|n| !path.iter().any(|p| p == n)).map(String::from).collect();
+            let nexts: Vec<String> = self
+                .successors(&node)
+                .into_iter()
+                .filter(|n| !path.iter().any(|p| p == n))
+                .map(String::from)
+                .collect();
             for next in nexts {
                 if next == goal {
                     let mut full = path.clone();
                     full.push(next.clone());
                     for w in full.windows(2) {
-                        if let Some(l) = self.remove_road(&RoadId::new(w[0].clone(), w[1].clone())) {
+                        if let Some(l) = self.remove_road(&RoadId::new(w[0].clone(), w[1].clone()))
+                        {
                             removed.extend(l);
                         }
                     }
@@ -248,7 +283,8 @@ impl RoadNetwork {
     /// The first path found by breadth-first search from `start` to `goal` (fewest roads;
     /// `shortest_path`), as node names including both ends; empty when unreachable.
     pub fn shortest_path(&self, start: &str, goal: &str) -> Vec<String> {
-        let mut queue: std::collections::VecDeque<(String, Vec<String>)> = std::collections::VecDeque::new();
+        let mut queue: std::collections::VecDeque<(String, Vec<String>)> =
+            std::collections::VecDeque::new();
         queue.push_back((start.to_string(), vec![start.to_string()]));
         while let Some((node, path)) = queue.pop_front() {
             if !self.has_node(&node) {
@@ -279,16 +315,19 @@ impl RoadNetwork {
         let mut dec: Vec<Lane> = self.decoration_lanes().to_vec();
         dec.extend(other.decoration_lanes().iter().cloned());
         for (f, tos) in &other.graph {
-            match self.from_pos(f) {
+            match self.node_pos(f) {
                 Some(i) => self.graph[i].1 = tos.clone(),
                 None => self.graph.push((f.clone(), tos.clone())),
             }
         }
         if !dec.is_empty() {
-            if let Some(i) = self.from_pos(DECORATION_START) {
+            if let Some(i) = self.node_pos(DECORATION_START) {
                 self.graph.remove(i);
             }
-            self.graph.push((DECORATION_START.to_string(), vec![(DECORATION_END.to_string(), dec)]));
+            self.graph.push((
+                DECORATION_START.to_string(),
+                vec![(DECORATION_END.to_string(), dec)],
+            ));
         }
     }
 
@@ -299,7 +338,7 @@ impl RoadNetwork {
             if f == DECORATION_START || f == DECORATION_END {
                 continue;
             }
-            if let Some(i) = self.from_pos(f) {
+            if let Some(i) = self.node_pos(f) {
                 self.graph.remove(i);
             }
         }
@@ -317,7 +356,8 @@ impl RoadNetwork {
 
     /// The decoration lanes (empty when there are none).
     pub fn decoration_lanes(&self) -> &[Lane] {
-        self.lanes_between(DECORATION_START, DECORATION_END).unwrap_or(&[])
+        self.lanes_between(DECORATION_START, DECORATION_END)
+            .unwrap_or(&[])
     }
 
     /// Every lane sorted by [`Lane::distance`] to `p`, ties in MetaDrive's order
@@ -339,7 +379,10 @@ impl RoadNetwork {
             }
         }
         for (i, l) in self.decoration_lanes().iter().enumerate() {
-            out.push((l.distance(p), LaneIndex::new(DECORATION_START, DECORATION_END, i)));
+            out.push((
+                l.distance(p),
+                LaneIndex::new(DECORATION_START, DECORATION_END, i),
+            ));
         }
         out.sort_by(|a, b| a.0.partial_cmp(&b.0).unwrap_or(std::cmp::Ordering::Equal));
         out
@@ -347,7 +390,10 @@ impl RoadNetwork {
 
     /// The closest lane to `p` by [`Lane::distance`] (`get_closest_lane_index`).
     pub fn closest_lane(&self, p: [f64; 2]) -> Option<(LaneIndex, f64)> {
-        self.lanes_by_distance(p).into_iter().next().map(|(d, i)| (i, d))
+        self.lanes_by_distance(p)
+            .into_iter()
+            .next()
+            .map(|(d, i)| (i, d))
     }
 }
 
@@ -378,13 +424,24 @@ impl Route {
         }
         let n = checkpoints.len();
         let last = network.lanes_between(&checkpoints[n - 2], &checkpoints[n - 1])?;
-        let final_lane = LaneIndex::new(checkpoints[n - 2].clone(), checkpoints[n - 1].clone(), last.len() - 1);
-        Some(Route { checkpoints, total_length, final_lane })
+        let final_lane = LaneIndex::new(
+            checkpoints[n - 2].clone(),
+            checkpoints[n - 1].clone(),
+            last.len() - 1,
+        );
+        Some(Route {
+            checkpoints,
+            total_length,
+            final_lane,
+        })
     }
 
     /// The route's roads in order.
     pub fn roads(&self) -> Vec<RoadId> {
-        self.checkpoints.windows(2).map(|w| RoadId::new(w[0].clone(), w[1].clone())).collect()
+        self.checkpoints
+            .windows(2)
+            .map(|w| RoadId::new(w[0].clone(), w[1].clone()))
+            .collect()
     }
 }
 
@@ -433,11 +490,17 @@ mod tests {
         b2.add_lane("b", "c", lane(1.0, 2.0));
         g.merge(&b2);
         let ids = g.road_ids();
-        assert_eq!(ids.last(), Some(&RoadId::new(DECORATION_START, DECORATION_END)));
+        assert_eq!(
+            ids.last(),
+            Some(&RoadId::new(DECORATION_START, DECORATION_END))
+        );
         assert_eq!(ids[0], RoadId::new("a", "b"));
         g.subtract(&b1);
         assert!(g.decoration_lanes().is_empty());
         assert!(!g.has_node("a"));
-        assert_eq!(g.closest_lane([1.5, 0.2]).map(|x| x.0), Some(LaneIndex::new("b", "c", 0)));
+        assert_eq!(
+            g.closest_lane([1.5, 0.2]).map(|x| x.0),
+            Some(LaneIndex::new("b", "c", 0))
+        );
     }
 }

@@ -52,7 +52,9 @@ pub struct RandomState {
 
 impl std::fmt::Debug for RandomState {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("RandomState").field("pos", &self.pos).finish_non_exhaustive()
+        f.debug_struct("RandomState")
+            .field("pos", &self.pos)
+            .finish_non_exhaustive()
     }
 }
 
@@ -66,7 +68,11 @@ impl RandomState {
                 .wrapping_mul(mt[i - 1] ^ (mt[i - 1] >> 30))
                 .wrapping_add(i as u32);
         }
-        RandomState { mt, pos: N, gauss: None }
+        RandomState {
+            mt,
+            pos: N,
+            gauss: None,
+        }
     }
 
     /// `RandomState().seed(key)` for a list of 32-bit words (MT19937 `init_by_array`).
@@ -218,7 +224,9 @@ impl RandomState {
             *c /= last;
         }
         let u = self.random_sample();
-        cdf.iter().position(|&c| c > u).unwrap_or(p.len().saturating_sub(1))
+        cdf.iter()
+            .position(|&c| c > u)
+            .unwrap_or(p.len().saturating_sub(1))
     }
 
     /// `random_interval(max)`: an integer in `[0, max]` by masked rejection (used by `shuffle`).
