@@ -32,6 +32,9 @@ enum Command {
     /// MiniGrid tools (conformance against recordings of the Python package).
     #[command(subcommand)]
     Minigrid(commands::minigrid::Command),
+    /// MetaDrive tools (map conformance against recordings of the Python package).
+    #[command(subcommand)]
+    Drive(commands::drive::Command),
     /// Experts that stand in for humans.
     #[command(subcommand)]
     Expert(commands::expert::Command),
@@ -50,6 +53,7 @@ fn run() -> anyhow::Result<ExitCode> {
         Command::Sweep(args) => commands::sweep::run(args),
         Command::Envs(args) => commands::envs::run(args),
         Command::Minigrid(cmd) => commands::minigrid::run(cmd),
+        Command::Drive(cmd) => commands::drive::run(cmd),
         Command::Expert(cmd) => commands::expert::run(cmd),
         Command::Render(args) => commands::render::run(args),
         Command::Bench(cmd) => commands::bench::run(cmd),

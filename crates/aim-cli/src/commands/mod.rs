@@ -1,6 +1,7 @@
 //! One module per subcommand.
 
 pub mod bench;
+pub mod drive;
 pub mod envs;
 pub mod expert;
 pub mod minigrid;

@@ -1,0 +1,93 @@
+//! End-to-end tests of `aim drive`: run the real `aim` binary.
+
+use std::path::PathBuf;
+use std::process::{Command, Output};
+
+fn aim(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_aim")).args(args).output().expect("run aim")
+}
+
+fn stdout(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stdout).into_owned()
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+fn fixture(name: &str) -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../fixtures/metadrive").join(name)
+}
+
+const TRAIN: &str = "safe_maps_seed100-149.json";
+const TEST: &str = "safe_maps_seed1000-1049.json";
+
+#[test]
+fn check_maps_passes_on_both_fixture_files() {
+    for name in [TRAIN, TEST] {
+        let o = aim(&["drive", "check-maps", fixture(name).to_str().unwrap()]);
+        assert!(o.status.success(), "{name}: {}{}", stdout(&o), stderr(&o));
+        assert_eq!(stdout(&o).trim(), "50 passed, 0 failed", "{name}");
+    }
+    // Several files: one total.
+    let o = aim(&["drive", "check-maps", fixture(TRAIN).to_str().unwrap(), fixture(TEST).to_str().unwrap()]);
+    assert!(o.status.success(), "{}{}", stdout(&o), stderr(&o));
+    assert_eq!(stdout(&o).trim(), "100 passed, 0 failed");
+}
+
+#[test]
+fn check_maps_names_a_tampered_seed_and_exits_1() {
+    let text = std::fs::read_to_string(fixture(TEST)).unwrap();
+    let mut v: serde_json::Value = serde_json::from_str(&text).unwrap();
+    // Move the end of one recorded lane of seed 1017 by half a metre.
+    let end = &mut v["1017"]["lanes"][7]["end"][0];
+    *end = serde_json::json!(end.as_f64().unwrap() + 0.5);
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("tampered.json");
+    std::fs::write(&path, serde_json::to_string(&v).unwrap()).unwrap();
+
+    let o = aim(&["drive", "check-maps", path.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(1), "{}{}", stdout(&o), stderr(&o));
+    let out = stdout(&o);
+    let lines: Vec<&str> = out.lines().collect();
+    assert_eq!(lines.len(), 2, "{out}");
+    assert!(lines[0].contains("tampered.json: seed 1017: "), "{out}");
+    assert!(lines[0].contains("end: expected"), "{out}");
+    assert_eq!(lines[1], "49 passed, 1 failed");
+}
+
+#[test]
+fn check_maps_rejects_a_missing_file() {
+    let o = aim(&["drive", "check-maps", "/no/such/maps.json"]);
+    assert_eq!(o.status.code(), Some(2), "{}{}", stdout(&o), stderr(&o));
+    assert!(stderr(&o).contains("cannot read `/no/such/maps.json`"), "{}", stderr(&o));
+    assert!(stdout(&o).is_empty(), "{}", stdout(&o));
+}
+
+#[test]
+fn check_maps_rejects_bad_input_naming_the_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let not_json = dir.path().join("notes.json");
+    std::fs::write(&not_json, "these are not maps\n").unwrap();
+    let o = aim(&["drive", "check-maps", not_json.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(2), "{}{}", stdout(&o), stderr(&o));
+    assert!(stderr(&o).contains(&format!("`{}` is not valid JSON", not_json.display())), "{}", stderr(&o));
+
+    // JSON, but not a map fixture: an array, and an entry missing its lanes.
+    let array = dir.path().join("array.json");
+    std::fs::write(&array, "[1, 2, 3]").unwrap();
+    let o = aim(&["drive", "check-maps", array.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("array.json`: expected a JSON object keyed by seed"), "{}", stderr(&o));
+
+    let incomplete = dir.path().join("incomplete.json");
+    std::fs::write(&incomplete, r#"{"7": {"blocks": []}}"#).unwrap();
+    let o = aim(&["drive", "check-maps", incomplete.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("incomplete.json`: seed 7: bad map JSON"), "{}", stderr(&o));
+
+    // A bad file after a good one: still bad input, nothing checked.
+    let o = aim(&["drive", "check-maps", fixture(TEST).to_str().unwrap(), not_json.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stdout(&o).is_empty(), "{}", stdout(&o));
+}
