@@ -11,6 +11,7 @@
 //! - [`geometry`] and [`lidar`]: footprints, overlaps, and the 240-ray lidar.
 //! - [`ppo_expert`]: MetaDrive's own PPO expert (weights shipped with the crate).
 
+pub mod accidents;
 pub mod blocks;
 pub mod geometry;
 pub mod lane;
@@ -19,4 +20,5 @@ pub mod map;
 pub mod network;
 pub mod ppo_expert;
 pub mod random_state;
+pub mod traffic;
 pub mod vehicle;
