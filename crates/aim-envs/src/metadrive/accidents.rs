@@ -486,3 +486,38 @@ impl Accidents {
         self.prohibit_scene(lane, index, longitude, lateral_len, on_left);
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::metadrive::lane::LineType;
+
+    #[test]
+    fn wedge_has_twelve_cones_closing_the_right_lane() {
+        let lane = Lane::straight([0.0, 0.0], [100.0, 0.0], 3.5, [LineType::Broken, LineType::Side]);
+        let mut a = Accidents::none();
+        a.prohibit_scene(&lane, &LaneIndex::new("a", "b", 2), 85.0, 3.5, false);
+        assert_eq!(a.objects.len(), 12);
+        let lats: Vec<f64> = a.objects.iter().map(|o| lane.local_coordinates(o.position).1).collect();
+        let want = [1.75, 0.75, -0.25, -1.25, -1.25, -1.25, -1.25, -1.25, -1.25, -0.25, 0.75, 1.75];
+        for (l, w) in lats.iter().zip(want) {
+            assert!((l - w).abs() < 1e-9, "{lats:?}");
+        }
+        assert!((a.objects[0].position[0] - 73.0).abs() < 1e-9 && (a.objects[11].position[0] - 95.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn fixture_objects_parse_and_errors_are_reported() {
+        let v: Value = serde_json::json!([
+            {"cls": "MVehicle", "position": [1.0, 2.0], "heading": 0.0, "lane": ["a", "b", 1]},
+            {"cls": "TrafficWarning", "position": [-9.0, 2.0], "heading": 0.0, "lane": ["a", "b", 1]}
+        ]);
+        let a = Accidents::from_fixture_json(&v).expect("parse");
+        assert_eq!((a.vehicles.len(), a.objects.len(), a.accident_lanes.len()), (1, 1, 1));
+        assert_eq!(a.obstacles(7).len(), 2);
+        let bad: Value = serde_json::json!([{"cls": "Tree", "position": [0.0, 0.0], "heading": 0.0, "lane": ["a", "b", 0]}]);
+        assert!(matches!(Accidents::from_fixture_json(&bad), Err(AccidentError::UnknownClass { .. })));
+        let bad: Value = serde_json::json!([{"cls": "TrafficCone", "heading": 0.0, "lane": ["a", "b", 0]}]);
+        assert_eq!(Accidents::from_fixture_json(&bad), Err(AccidentError::Field { index: 0, field: "position" }));
+    }
+}
