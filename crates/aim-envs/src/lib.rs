@@ -144,6 +144,8 @@ pub struct Info {
 pub enum Metrics {
     None,
     MiniGrid(minigrid::MiniGridMetrics),
+    /// The driving environment's flags, route completion and cost.
+    MetaDrive(metadrive::env::DriveMetrics),
 }
 
 /// The result of [`Env::step`].

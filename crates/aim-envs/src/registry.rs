@@ -8,7 +8,10 @@
 //! | `MiniGrid-MultiRoom-N6-v0` | 6 rooms of size up to 10 |
 //! | `MiniGrid-MultiRoom-N6-S6-v0` | 6 rooms of size up to 6 (the AIM paper's task; not registered upstream) |
 //! | `MiniGrid-FourRooms-v0` | four rooms, 19x19 |
+//! | `MetaDrive-Safe-v0` | MetaDrive's safety benchmark (`SafeMetaDriveEnv`): train split seeds 100-149, test split 1000-1049 |
+//! | `MetaDrive-Toy-v0` | the paper's toy scenario: a curve, a straight with cones and a roadblock, a curve; no traffic |
 
+use crate::metadrive::env::{load_scenarios, DriveConfig, MetaDrive, ObsLayout, ScenarioSource, Split};
 use crate::minigrid::{MiniGrid, MiniGridConfig, PAPER_ACTIONS};
 use crate::wrappers::{DiscreteSubset, FrameStack};
 use crate::{Env, EnvError};
@@ -23,9 +26,12 @@ pub const MINIGRID_IDS: &[(&str, MiniGridConfig)] = &[
     ("MiniGrid-FourRooms-v0", MiniGridConfig::FourRooms),
 ];
 
+/// The driving ids.
+pub const METADRIVE_IDS: &[&str] = &["MetaDrive-Safe-v0", "MetaDrive-Toy-v0"];
+
 /// Every registered id.
 pub fn ids() -> Vec<&'static str> {
-    MINIGRID_IDS.iter().map(|(id, _)| *id).collect()
+    MINIGRID_IDS.iter().map(|(id, _)| *id).chain(METADRIVE_IDS.iter().copied()).collect()
 }
 
 /// Which actions a MiniGrid environment exposes.
@@ -42,14 +48,25 @@ pub enum ActionSet {
 /// Options of [`make_with`].
 #[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub struct MakeOptions {
+    /// MiniGrid: which actions.
     pub actions: ActionSet,
     /// Stack this many observations (1: none).
     pub frame_stack: usize,
+    /// MetaDrive: the scenario split (`None`: train).
+    #[serde(default)]
+    pub split: Option<Split>,
+    /// MetaDrive: a scenario file in the fixture format (MetaDrive's exact scenarios for the
+    /// seeds it holds; others are generated).
+    #[serde(default)]
+    pub scenarios: Option<String>,
+    /// MetaDrive: the 275-float observation with the 4 nearest vehicles instead of 259 floats.
+    #[serde(default)]
+    pub with_others: bool,
 }
 
 impl Default for MakeOptions {
     fn default() -> Self {
-        Self { actions: ActionSet::Full, frame_stack: 1 }
+        Self { actions: ActionSet::Full, frame_stack: 1, split: None, scenarios: None, with_others: false }
     }
 }
 
@@ -60,6 +77,9 @@ pub fn make(id: &str) -> Result<Box<dyn Env>, EnvError> {
 
 /// Creates the environment registered under `id`, wrapped as `options` say.
 pub fn make_with(id: &str, options: &MakeOptions) -> Result<Box<dyn Env>, EnvError> {
+    if METADRIVE_IDS.contains(&id) {
+        return make_metadrive(id, options).map(|e| Box::new(e) as Box<dyn Env>);
+    }
     let Some((_, config)) = MINIGRID_IDS.iter().find(|(known, _)| *known == id) else {
         return Err(unknown_id(id));
     };
@@ -71,6 +91,32 @@ pub fn make_with(id: &str, options: &MakeOptions) -> Result<Box<dyn Env>, EnvErr
         env = Box::new(FrameStack::new(env, options.frame_stack)?);
     }
     Ok(env)
+}
+
+/// Creates a driving environment (`MetaDrive-Safe-v0` or `MetaDrive-Toy-v0`) as `options` say.
+pub fn make_metadrive(id: &str, options: &MakeOptions) -> Result<MetaDrive, EnvError> {
+    let bad = |why: String| EnvError::InvalidConfig { what: id.to_string(), why };
+    if options.actions != ActionSet::Full || options.frame_stack != 1 {
+        return Err(bad("the action set and frame stacking are MiniGrid options".into()));
+    }
+    let mut cfg = match id {
+        "MetaDrive-Toy-v0" => {
+            if options.split.is_some() || options.scenarios.is_some() {
+                return Err(bad("the toy scenario has one map: no split or scenario file".into()));
+            }
+            DriveConfig::toy()
+        }
+        _ => DriveConfig::safe(options.split.unwrap_or(Split::Train)),
+    };
+    if let Some(path) = &options.scenarios {
+        let text = std::fs::read_to_string(path).map_err(|e| bad(format!("cannot read scenario file `{path}`: {e}")))?;
+        let map = load_scenarios(&text).map_err(|e| bad(format!("scenario file `{path}`: {e}")))?;
+        cfg.source = ScenarioSource::Recorded(std::sync::Arc::new(map));
+    }
+    if options.with_others {
+        cfg.obs = ObsLayout::WithOthers275;
+    }
+    MetaDrive::new(id, cfg)
 }
 
 fn unknown_id(id: &str) -> EnvError {

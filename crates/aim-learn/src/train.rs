@@ -177,7 +177,7 @@ impl TrainConfig {
     }
 
     pub fn make_options(&self) -> MakeOptions {
-        MakeOptions { actions: self.actions, frame_stack: self.frame_stack }
+        MakeOptions { actions: self.actions, frame_stack: self.frame_stack, ..MakeOptions::default() }
     }
 
     pub fn to_toml(&self) -> String {

@@ -9,14 +9,19 @@
 //! - [`map`]: procedural maps from a seed (MetaDrive's BIG algorithm) and maps loaded from JSON.
 //! - [`vehicle`]: vehicle dynamics at 0.1 s per step, calibrated to MetaDrive's Bullet behaviour.
 //! - [`geometry`] and [`lidar`]: footprints, overlaps, and the 240-ray lidar.
+//! - [`traffic`] and [`accidents`]: IDM traffic in Trigger mode, accident scenes.
+//! - [`navigation`]: localisation, checkpoints, route completion.
+//! - [`env`]: the environment (`MetaDrive-Safe-v0`, `MetaDrive-Toy-v0`).
 //! - [`ppo_expert`]: MetaDrive's own PPO expert (weights shipped with the crate).
 
 pub mod accidents;
 pub mod blocks;
+pub mod env;
 pub mod geometry;
 pub mod lane;
 pub mod lidar;
 pub mod map;
+pub mod navigation;
 pub mod network;
 pub mod ppo_expert;
 pub mod random_state;

@@ -735,7 +735,7 @@ mod tests {
     fn paper_actions_and_frame_stack() {
         use crate::registry::{make_with, ActionSet, MakeOptions};
         let mut plain = registry::make("MiniGrid-MultiRoom-N6-S6-v0").unwrap();
-        let mut env = make_with("MiniGrid-MultiRoom-N6-S6-v0", &MakeOptions { actions: ActionSet::Paper, frame_stack: 3 }).unwrap();
+        let mut env = make_with("MiniGrid-MultiRoom-N6-S6-v0", &MakeOptions { actions: ActionSet::Paper, frame_stack: 3, ..MakeOptions::default() }).unwrap();
         assert_eq!(env.action_space(), Space::Discrete { n: 4 });
         assert_eq!(env.observation_space().flat_dim(), 7 * 7 * 9);
         let (first, _) = env.reset(Some(2));
@@ -765,7 +765,7 @@ mod tests {
             }
         }
         assert!(env.step(&Action::Discrete(4)).is_err());
-        assert!(make_with("MiniGrid-FourRooms-v0", &MakeOptions { actions: ActionSet::Full, frame_stack: 0 }).is_err());
+        assert!(make_with("MiniGrid-FourRooms-v0", &MakeOptions { actions: ActionSet::Full, frame_stack: 0, ..MakeOptions::default() }).is_err());
     }
 
     #[test]

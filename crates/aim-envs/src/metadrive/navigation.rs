@@ -1,0 +1,360 @@
+//! Localisation and route progress of the ego, as MetaDrive's `NodeNetworkNavigation` does it:
+//! which lane the ego is on, the reference lanes of the current and next route roads, the two
+//! checkpoints of the observation (entries 9..18), and route completion.
+//!
+//! The per-step work runs on a flat [`LaneTable`] (every lane with its bounding box), built once
+//! per map, so localisation costs a handful of bounding-box tests and a few lane projections.
+
+use super::lane::Lane;
+use super::map::Map;
+use super::network::{LaneIndex, RoadId, DECORATION_START};
+
+/// Distance at which a checkpoint direction is cropped (`NAVI_POINT_DIST`, m).
+pub const NAVI_POINT_DIST: f64 = 50.0;
+/// How far into the next road the next-road heading is read (`PRE_NOTIFY_DIST`, m).
+pub const PRE_NOTIFY_DIST: f64 = 40.0;
+/// A checkpoint is passed when the ego is within this far of the next road's start (m).
+pub const CKPT_UPDATE_RANGE: f64 = 5.0;
+/// `BlockParameterSpace.CURVE` radius maximum, the normaliser of obs entries 11 and 16 (m).
+pub const CURVE_RADIUS_MAX: f64 = 60.0;
+/// `BlockParameterSpace.CURVE` angle maximum, the normaliser of obs entries 13 and 18 (deg).
+pub const CURVE_ANGLE_MAX_DEG: f64 = 135.0;
+/// Arc lane surfaces extend this far past their ends (`POLYGON_SAMPLE_RATE`, m).
+const ARC_SURFACE_EXTENSION: f64 = 1.0;
+
+/// One lane of the map with its identity and a bounding box of its surface.
+#[derive(Clone, Debug)]
+pub struct LaneEntry {
+    /// `(from, to, i)`.
+    pub index: LaneIndex,
+    /// Index of its road in [`LaneTable::roads`].
+    pub road: usize,
+    /// Position within its road (0 = leftmost).
+    pub slot: usize,
+    /// The geometry.
+    pub lane: Lane,
+    /// Axis-aligned bounds `[xmin, ymin, xmax, ymax]` of the surface plus one lane width.
+    bounds: [f64; 4],
+}
+
+impl LaneEntry {
+    /// Whether `p` lies on the lane surface (the body MetaDrive's ray localisation hits): within
+    /// half a width laterally, and longitudinally on the lane (arcs extend 1 m past each end).
+    pub fn surface_contains(&self, p: [f64; 2]) -> bool {
+        if !self.in_bounds(p, 0.0) {
+            return false;
+        }
+        let (s, lat) = self.lane.local_coordinates(p);
+        // The polygon samples s = 0, 1, 2, ... while s < length + 1 (so it reaches ceil(length));
+        // arcs add 1 m along the tangent at both ends.
+        let l = self.lane.length();
+        let (lo, hi) = if self.lane.is_circular() { (-ARC_SURFACE_EXTENSION, l.ceil() + ARC_SURFACE_EXTENSION) } else { (0.0, l.ceil()) };
+        s >= lo && s <= hi && lat.abs() <= self.lane.width_at(s.clamp(0.0, l)) / 2.0
+    }
+
+    /// Whether `p` lies within the bounding box grown by `margin`.
+    pub fn in_bounds(&self, p: [f64; 2], margin: f64) -> bool {
+        let b = &self.bounds;
+        p[0] >= b[0] - margin && p[0] <= b[2] + margin && p[1] >= b[1] - margin && p[1] <= b[3] + margin
+    }
+}
+
+/// Every lane of a map, flat, with the roads as index ranges.
+#[derive(Clone, Debug)]
+pub struct LaneTable {
+    /// All lanes (decoration lanes excluded).
+    pub lanes: Vec<LaneEntry>,
+    /// Roads: id and the range of their lanes in `lanes`.
+    pub roads: Vec<(RoadId, std::ops::Range<usize>)>,
+}
+
+impl LaneTable {
+    /// Builds the table of `map`'s network.
+    pub fn new(map: &Map) -> LaneTable {
+        let mut lanes = Vec::new();
+        let mut roads = Vec::new();
+        for (road, road_lanes) in map.network.roads() {
+            if road.from == DECORATION_START {
+                continue;
+            }
+            let start = lanes.len();
+            for (slot, lane) in road_lanes.iter().enumerate() {
+                let bounds = lane_bounds(lane);
+                lanes.push(LaneEntry { index: road.lane(slot), road: roads.len(), slot, lane: lane.clone(), bounds });
+            }
+            roads.push((road, start..lanes.len()));
+        }
+        LaneTable { lanes, roads }
+    }
+
+    /// Index of a road, if the map has it.
+    pub fn road_index(&self, road: &RoadId) -> Option<usize> {
+        self.roads.iter().position(|(r, _)| r == road)
+    }
+
+    /// The lanes of road `r` (indices into `lanes`).
+    pub fn road_lanes(&self, r: usize) -> std::ops::Range<usize> {
+        self.roads[r].1.clone()
+    }
+
+    /// Index of a lane.
+    pub fn lane_index(&self, index: &LaneIndex) -> Option<usize> {
+        let r = self.road_index(&index.road())?;
+        let range = self.road_lanes(r);
+        (index.id < range.len()).then(|| range.start + index.id)
+    }
+
+    /// MetaDrive's `ray_localization`: the lanes whose surface holds `p`, nearest (L1 lane
+    /// distance) first, keeping only lanes heading the same way as `heading_dir` when
+    /// `heading_filter`; and whether `p` is on any lane surface at all.
+    pub fn localize(&self, p: [f64; 2], heading_dir: [f64; 2], heading_filter: bool, out: &mut Vec<(f64, usize)>) -> bool {
+        out.clear();
+        let mut on_lane = false;
+        for (i, e) in self.lanes.iter().enumerate() {
+            if !e.surface_contains(p) {
+                continue;
+            }
+            on_lane = true;
+            let (s, _) = e.lane.local_coordinates(p);
+            let h = e.lane.heading_at(s);
+            if heading_filter && h.cos() * heading_dir[0] + h.sin() * heading_dir[1] <= 0.0 {
+                continue;
+            }
+            out.push((e.lane.distance(p), i));
+        }
+        out.sort_by(|a, b| a.0.total_cmp(&b.0));
+        on_lane
+    }
+
+    /// Whether the footprint `corners` touches a continuous or side line of a lane near `center`
+    /// (MetaDrive's contact with line and sidewalk bodies, which ends the episode as out of road).
+    pub fn touches_prohibited_line(&self, center: [f64; 2], corners: &[[f64; 2]; 4]) -> bool {
+        for e in &self.lanes {
+            let [lt, rt] = e.lane.line_types;
+            if !(lt.is_prohibited() || rt.is_prohibited()) || !e.in_bounds(center, 3.0) {
+                continue;
+            }
+            let l = e.lane.length();
+            let (mut smin, mut smax, mut latmin, mut latmax) = (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
+            for c in corners {
+                let (s, lat) = e.lane.local_coordinates(*c);
+                smin = smin.min(s);
+                smax = smax.max(s);
+                latmin = latmin.min(lat);
+                latmax = latmax.max(lat);
+            }
+            if smax < 0.0 || smin > l || (smax - smin) > l + 10.0 {
+                continue; // not alongside this lane (the last test drops wrapped arc coordinates)
+            }
+            let half = e.lane.width_at(((smin + smax) / 2.0).clamp(0.0, l)) / 2.0;
+            // A line at lateral -half (left) or +half (right), crossed by the footprint.
+            if lt.is_prohibited() && latmin < -half && latmax > -half {
+                return true;
+            }
+            if rt.is_prohibited() && latmin < half && latmax > half {
+                return true;
+            }
+        }
+        false
+    }
+}
+
+fn lane_bounds(lane: &Lane) -> [f64; 4] {
+    let mut b = [f64::INFINITY, f64::INFINITY, f64::NEG_INFINITY, f64::NEG_INFINITY];
+    let w = lane.width;
+    let l = lane.length();
+    let n = ((l / 2.0).ceil() as usize).max(1);
+    for k in 0..=n {
+        let s = l * k as f64 / n as f64;
+        for lat in [-w, w] {
+            let p = lane.position(s, lat);
+            b[0] = b[0].min(p[0]);
+            b[1] = b[1].min(p[1]);
+            b[2] = b[2].max(p[0]);
+            b[3] = b[3].max(p[1]);
+        }
+    }
+    let m = ARC_SURFACE_EXTENSION + 1.0;
+    [b[0] - m, b[1] - m, b[2] + m, b[3] + m]
+}
+
+/// The ego's route progress (`NodeNetworkNavigation` state).
+#[derive(Clone, Debug)]
+pub struct Navigation {
+    /// Route nodes.
+    pub checkpoints: Vec<String>,
+    /// Road index (in the [`LaneTable`]) of each route road `checkpoints[k] -> checkpoints[k+1]`.
+    route_roads: Vec<usize>,
+    /// `_target_checkpoints_index`: the current and next route road (equal on the last road).
+    target: [usize; 2],
+    /// Lane the ego is localised on (index into the table).
+    pub current_lane: usize,
+    /// Whether the ego's centre is on some lane surface.
+    pub on_lane: bool,
+    /// Length of lane 0 over the whole route (m).
+    pub total_length: f64,
+    /// Distance travelled along the reference lanes (m).
+    pub travelled_length: f64,
+    last_long_in_ref: f64,
+    /// The final lane (rightmost lane of the last road), index into the table.
+    pub final_lane: usize,
+    scratch: Vec<(f64, usize)>,
+}
+
+/// The 5 checkpoint floats of one route road (obs entries 9..13 or 14..18).
+pub type CheckpointInfo = [f32; 5];
+
+impl Navigation {
+    /// Starts navigation on `spawn_lane` along the map's route (`set_route`).
+    pub fn new(table: &LaneTable, map: &Map, spawn_lane: usize) -> Navigation {
+        let checkpoints = map.ego.route.checkpoints.clone();
+        let route_roads: Vec<usize> = checkpoints
+            .windows(2)
+            .map(|w| table.road_index(&RoadId::new(w[0].clone(), w[1].clone())).expect("route road in the map"))
+            .collect();
+        let target = if route_roads.len() <= 1 { [0, 0] } else { [0, 1] };
+        let final_lane = table.lane_index(&map.ego.route.final_lane).expect("final lane in the map");
+        Navigation {
+            checkpoints,
+            total_length: map.ego.route.total_length,
+            route_roads,
+            target,
+            current_lane: spawn_lane,
+            on_lane: true,
+            travelled_length: 0.0,
+            last_long_in_ref: 0.0,
+            final_lane,
+            scratch: Vec::new(),
+        }
+    }
+
+    /// Road index of the current route road.
+    pub fn current_road(&self) -> usize {
+        self.route_roads[self.target[0]]
+    }
+
+    /// Road index of the next route road (`None` on the last road).
+    pub fn next_road(&self) -> Option<usize> {
+        (self.target[0] != self.target[1]).then(|| self.route_roads[self.target[1]])
+    }
+
+    /// The route roads (table indices) in order.
+    pub fn route_roads(&self) -> &[usize] {
+        &self.route_roads
+    }
+
+    /// Route completion: travelled length over the route's lane-0 length.
+    pub fn route_completion(&self) -> f64 {
+        self.travelled_length / self.total_length
+    }
+
+    /// `update_localization`: localise the ego at `p` with heading vector `dir`, pass
+    /// checkpoints, and accumulate the travelled length.
+    pub fn update(&mut self, table: &LaneTable, p: [f64; 2], dir: [f64; 2]) {
+        // _get_current_lane: a lane of the current road, else of the next road, else the nearest.
+        let mut hits = std::mem::take(&mut self.scratch);
+        self.on_lane = table.localize(p, dir, true, &mut hits);
+        let cur = table.road_lanes(self.current_road());
+        let mut lane = hits.iter().map(|h| h.1).find(|i| cur.contains(i));
+        if lane.is_none() {
+            if let Some(next) = self.next_road() {
+                let next = table.road_lanes(next);
+                lane = hits.iter().map(|h| h.1).find(|i| next.contains(i));
+            }
+        }
+        if lane.is_none() {
+            lane = hits.first().map(|h| h.1);
+        }
+        self.scratch = hits;
+        if let Some(l) = lane {
+            self.current_lane = l;
+        }
+        // _update_target_checkpoints.
+        let entry = &table.lanes[self.current_lane];
+        let (long, _) = entry.lane.local_coordinates(p);
+        let mut new_target = None;
+        if self.target[0] != self.target[1] && long < CKPT_UPDATE_RANGE {
+            let start = &entry.index.from;
+            let n = self.checkpoints.len();
+            if let Some(k) = (self.target[1]..n - 1).find(|&k| &self.checkpoints[k] == start) {
+                new_target = Some([k, if k + 1 == n - 1 { k } else { k + 1 }]);
+            }
+        }
+        // Travelled length along the reference lane of the road the ego was on (the switch to
+        // the next road happens after this, as upstream).
+        let ref_lane = &table.lanes[table.road_lanes(self.current_road()).start].lane;
+        let (long_in_ref, _) = ref_lane.local_coordinates(p);
+        self.travelled_length += long_in_ref - self.last_long_in_ref;
+        self.last_long_in_ref = long_in_ref;
+        if let Some(t) = new_target {
+            self.target = t;
+            let ref_lane = &table.lanes[table.road_lanes(self.current_road()).start].lane;
+            self.last_long_in_ref = ref_lane.local_coordinates(p).0;
+        }
+    }
+
+    /// Number of lanes of the current road (`get_current_lane_num`).
+    pub fn lane_num(&self, table: &LaneTable) -> usize {
+        table.road_lanes(self.current_road()).len()
+    }
+
+    /// Width of the lane the ego is on (`get_current_lane_width`).
+    pub fn lane_width(&self, table: &LaneTable) -> f64 {
+        table.lanes[self.current_lane].lane.width
+    }
+
+    /// Reference lane 0 of the current road.
+    pub fn ref_lane<'t>(&self, table: &'t LaneTable) -> &'t Lane {
+        &table.lanes[table.road_lanes(self.current_road()).start].lane
+    }
+
+    /// The last reference lane of the current road (`current_ref_lanes[-1]`).
+    pub fn last_ref_lane<'t>(&self, table: &'t LaneTable) -> &'t Lane {
+        &table.lanes[table.road_lanes(self.current_road()).end - 1].lane
+    }
+
+    /// Whether lane `i` belongs to the current road.
+    pub fn on_current_road(&self, table: &LaneTable, i: usize) -> bool {
+        table.road_lanes(self.current_road()).contains(&i)
+    }
+
+    /// `_get_info_for_checkpoint` for the current road (`next = false`) or the next one (the
+    /// current one on the last road): ego->checkpoint vector in the ego frame (cropped to 50 m),
+    /// bend radius, direction and angle, each mapped into [0, 1].
+    pub fn checkpoint_info(&self, table: &LaneTable, next: bool, p: [f64; 2], heading: f64) -> CheckpointInfo {
+        let road = if next { self.next_road().unwrap_or(self.current_road()) } else { self.current_road() };
+        let lane = &table.lanes[table.road_lanes(road).start].lane;
+        let n = self.lane_num(table) as f64;
+        let w = self.lane_width(table);
+        let later_middle = (n / 2.0 - 0.5) * w;
+        let c = lane.position(lane.length(), later_middle);
+        let (mut dx, mut dy) = (c[0] - p[0], c[1] - p[1]);
+        let d = dx.hypot(dy);
+        if d > NAVI_POINT_DIST {
+            dx *= NAVI_POINT_DIST / d;
+            dy *= NAVI_POINT_DIST / d;
+        }
+        let (cs, sn) = (heading.cos(), heading.sin());
+        let forward = dx * cs + dy * sn;
+        let left = -dx * sn + dy * cs;
+        let (mut radius, mut dir, mut angle) = (0.0, 0.0, 0.0);
+        if lane.is_circular() {
+            radius = lane.radius() / (CURVE_RADIUS_MAX + n * w);
+            // upstream: dir = -direction, direction = +1 anticlockwise, -1 clockwise.
+            dir = if lane.is_clockwise() { 1.0 } else { -1.0 };
+            angle = lane.angle().abs();
+        }
+        [
+            clip01((forward / NAVI_POINT_DIST + 1.0) / 2.0),
+            clip01((left / NAVI_POINT_DIST + 1.0) / 2.0),
+            clip01(radius),
+            clip01((dir + 1.0) / 2.0),
+            clip01((angle.to_degrees() / CURVE_ANGLE_MAX_DEG + 1.0) / 2.0),
+        ]
+    }
+}
+
+/// Clip to [0, 1] as f32.
+pub fn clip01(x: f64) -> f32 {
+    x.clamp(0.0, 1.0) as f32
+}
