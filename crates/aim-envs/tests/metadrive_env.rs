@@ -127,4 +127,6 @@ fn replayed_poses_give_the_recorded_rewards_and_flags() {
         }
     }
     eprintln!("{n} steps: reward off {reward_bad} (worst {worst_reward:.2e}), flags off {flag_bad}, route completion off {rc_bad}, state entries off {state_bad}");
+    assert!(n > 1900, "the recordings hold 1969 steps");
+    assert_eq!((reward_bad, flag_bad, rc_bad, state_bad), (0, 0, 0, 0));
 }

@@ -723,8 +723,7 @@ impl MetaDrive {
         let nav = self.nav.as_mut().expect("navigation after reset");
         nav.update(&scen.table, st.position, st.heading_dir());
         let nav = self.nav.as_ref().expect("navigation after reset");
-        let corners = self.ego_box().corners().map(<[f64; 2]>::from);
-        let out_of_road = !nav.on_lane || scen.table.touches_prohibited_line(st.position, &corners);
+        let out_of_road = !nav.on_lane || scen.table.touches_prohibited_line(&self.ego_box());
         let arrive_dest = self.arrived(&scen, nav);
         // 5. reward and cost.
         let t = &scen.table;

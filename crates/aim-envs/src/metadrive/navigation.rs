@@ -5,6 +5,7 @@
 //! The per-step work runs on a flat [`LaneTable`] (every lane with its bounding box), built once
 //! per map, so localisation costs a handful of bounding-box tests and a few lane projections.
 
+use super::geometry::{OrientedBox, Vec2};
 use super::lane::Lane;
 use super::map::Map;
 use super::network::{LaneIndex, RoadId, DECORATION_START};
@@ -19,6 +20,8 @@ pub const CKPT_UPDATE_RANGE: f64 = 5.0;
 pub const CURVE_RADIUS_MAX: f64 = 60.0;
 /// `BlockParameterSpace.CURVE` angle maximum, the normaliser of obs entries 13 and 18 (deg).
 pub const CURVE_ANGLE_MAX_DEG: f64 = 135.0;
+/// Bullet's default collision margin of convex shapes (m).
+pub const BULLET_MARGIN: f64 = 0.04;
 /// Arc lane surfaces extend this far past their ends (`POLYGON_SAMPLE_RATE`, m).
 const ARC_SURFACE_EXTENSION: f64 = 1.0;
 
@@ -48,8 +51,10 @@ impl LaneEntry {
         // The polygon samples s = 0, 1, 2, ... while s < length + 1 (so it reaches ceil(length));
         // arcs add 1 m along the tangent at both ends.
         let l = self.lane.length();
+        // Bullet's convex shapes carry a 0.04 m collision margin, which the ray test sees.
         let (lo, hi) = if self.lane.is_circular() { (-ARC_SURFACE_EXTENSION, l.ceil() + ARC_SURFACE_EXTENSION) } else { (0.0, l.ceil()) };
-        s >= lo && s <= hi && lat.abs() <= self.lane.width_at(s.clamp(0.0, l)) / 2.0
+        let m = BULLET_MARGIN;
+        s >= lo - m && s <= hi + m && lat.abs() <= self.lane.width_at(s.clamp(0.0, l)) / 2.0 + m
     }
 
     /// Whether `p` lies within the bounding box grown by `margin`.
@@ -66,6 +71,8 @@ pub struct LaneTable {
     pub lanes: Vec<LaneEntry>,
     /// Roads: id and the range of their lanes in `lanes`.
     pub roads: Vec<(RoadId, std::ops::Range<usize>)>,
+    /// Collision bodies of the continuous and side lines.
+    pub lines: Vec<OrientedBox>,
 }
 
 impl LaneTable {
@@ -84,7 +91,8 @@ impl LaneTable {
             }
             roads.push((road, start..lanes.len()));
         }
-        LaneTable { lanes, roads }
+        let lines = line_bodies(&lanes, &roads);
+        LaneTable { lanes, roads, lines }
     }
 
     /// Index of a road, if the map has it.
@@ -126,37 +134,53 @@ impl LaneTable {
         on_lane
     }
 
-    /// Whether the footprint `corners` touches a continuous or side line of a lane near `center`
-    /// (MetaDrive's contact with line and sidewalk bodies, which ends the episode as out of road).
-    pub fn touches_prohibited_line(&self, center: [f64; 2], corners: &[[f64; 2]; 4]) -> bool {
-        for e in &self.lanes {
-            let [lt, rt] = e.lane.line_types;
-            if !(lt.is_prohibited() || rt.is_prohibited()) || !e.in_bounds(center, 3.0) {
-                continue;
-            }
-            let l = e.lane.length();
-            let (mut smin, mut smax, mut latmin, mut latmax) = (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
-            for c in corners {
-                let (s, lat) = e.lane.local_coordinates(*c);
-                smin = smin.min(s);
-                smax = smax.max(s);
-                latmin = latmin.min(lat);
-                latmax = latmax.max(lat);
-            }
-            if smax < 0.0 || smin > l || (smax - smin) > l + 10.0 {
-                continue; // not alongside this lane (the last test drops wrapped arc coordinates)
-            }
-            let half = e.lane.width_at(((smin + smax) / 2.0).clamp(0.0, l)) / 2.0;
-            // A line at lateral -half (left) or +half (right), crossed by the footprint.
-            if lt.is_prohibited() && latmin < -half && latmax > -half {
-                return true;
-            }
-            if rt.is_prohibited() && latmin < half && latmax > half {
-                return true;
+    /// Whether `footprint` touches a continuous, side or guard-rail line (MetaDrive's contact
+    /// with the line bodies; touching one is out of road).
+    pub fn touches_prohibited_line(&self, footprint: &OrientedBox) -> bool {
+        let c = footprint.center;
+        let reach = footprint.bounding_radius() + LANE_SEGMENT_LENGTH;
+        self.lines.iter().any(|seg| (seg.center - c).norm_sq() <= reach * reach && seg.overlaps_box(footprint))
+    }
+}
+
+/// Length of the segments continuous lines are built from (`LANE_SEGMENT_LENGTH`, m).
+pub const LANE_SEGMENT_LENGTH: f64 = 4.0;
+/// Width of a line's collision body (`LANE_LINE_WIDTH / 2`: the box half-width is a quarter).
+pub const LINE_BODY_WIDTH: f64 = 0.075;
+
+/// The collision bodies of the prohibited lines, as `PGBlock.create_in_world` builds them: the
+/// left line of every lane and the right line of each road's last lane, continuous lines cut
+/// into chords of 4 m along the lane (`get_polyline(4, +-width/2)`), each a thin box.
+fn line_bodies(lanes: &[LaneEntry], roads: &[(RoadId, std::ops::Range<usize>)]) -> Vec<OrientedBox> {
+    let mut out = Vec::new();
+    for (_, range) in roads {
+        for i in range.clone() {
+            let lane = &lanes[i].lane;
+            let last = i + 1 == range.end;
+            for (side, lat) in [(0usize, -lane.width / 2.0), (1, lane.width / 2.0)] {
+                if (side == 1 && !last) || !lane.line_types[side].is_prohibited() {
+                    continue;
+                }
+                let l = lane.length();
+                let mut pts = Vec::new();
+                let mut s = 0.0;
+                while s < l {
+                    pts.push(lane.position(s, lat));
+                    s += LANE_SEGMENT_LENGTH;
+                }
+                pts.push(lane.position(l, lat));
+                for w in pts.windows(2) {
+                    let (a, b) = (Vec2::from(w[0]), Vec2::from(w[1]));
+                    let d = b - a;
+                    let len = d.norm();
+                    if len > 0.0 {
+                        out.push(OrientedBox::new((a + b) * 0.5, d.angle(), len, LINE_BODY_WIDTH));
+                    }
+                }
             }
         }
-        false
     }
+    out
 }
 
 fn lane_bounds(lane: &Lane) -> [f64; 4] {
