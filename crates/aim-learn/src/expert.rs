@@ -8,6 +8,9 @@
 //! The simulated human of human-gated methods takes over when its action differs from the
 //! agent's, `f(a_r, a_h) = 1` (paper Eq. 2, label `expeq`); see [`crate::gate::action_differs`].
 
+use aim_envs::metadrive::env::MetaDrive;
+use aim_envs::metadrive::ppo_expert::PpoExpert;
+use aim_envs::metadrive::random_state::RandomState;
 use aim_envs::minigrid::{BfsExpert, MiniGrid};
 use aim_envs::registry::ActionSet;
 use aim_envs::{Action, Env, Observation};
@@ -20,6 +23,8 @@ pub enum ExpertError {
     Unsupported(String),
     #[error("the expert finds no way to the goal from this state")]
     NoPlan,
+    #[error("unknown expert `{name}` for `{env}`: expected one of {known}")]
+    Unknown { name: String, env: String, known: String },
 }
 
 /// An expert policy that can be asked at every step.
@@ -66,11 +71,70 @@ impl Expert for MiniGridExpert {
     }
 }
 
-/// The default expert of an environment.
-pub fn make_expert(env: &dyn Env, actions: ActionSet) -> Result<Box<dyn Expert>, ExpertError> {
-    if env.unwrapped().downcast_ref::<MiniGrid>().is_some() {
-        Ok(Box::new(MiniGridExpert::new(actions)))
-    } else {
-        Err(ExpertError::Unsupported(env.id().to_string()))
+/// MetaDrive's own PPO expert (the policy shipped with the simulator), reading the 275-float
+/// observation with the 4 nearest vehicles whatever the agent observes. Deterministic (the mean,
+/// clipped) or sampled from its Gaussian with its own seeded generator.
+pub struct MetaDrivePpoExpert {
+    ppo: PpoExpert,
+    sampled: Option<RandomState>,
+}
+
+impl MetaDrivePpoExpert {
+    /// The deterministic expert.
+    pub fn deterministic() -> Self {
+        Self { ppo: PpoExpert::new(), sampled: None }
     }
+
+    /// The sampling expert, its draws seeded with `seed`.
+    pub fn sampled(seed: u32) -> Self {
+        Self { ppo: PpoExpert::new(), sampled: Some(RandomState::new(seed)) }
+    }
+}
+
+impl Expert for MetaDrivePpoExpert {
+    fn name(&self) -> &'static str {
+        if self.sampled.is_some() {
+            "ppo-sampled"
+        } else {
+            "ppo"
+        }
+    }
+
+    fn act(&mut self, env: &dyn Env, _obs: &Observation) -> Result<Action, ExpertError> {
+        let md: &MetaDrive = env.unwrapped().downcast_ref().ok_or_else(|| ExpertError::Unsupported(env.id().to_string()))?;
+        let x = md.expert_observation();
+        let a = match &mut self.sampled {
+            None => self.ppo.act_deterministic(&x),
+            Some(rng) => self.ppo.act_sampled(&x, &mut || rng.standard_normal()),
+        };
+        Ok(Action::Continuous(a.to_vec()))
+    }
+}
+
+/// The experts there are, by name.
+pub const EXPERT_NAMES: &[&str] = &["bfs", "ppo", "ppo-sampled"];
+
+/// The default expert of an environment: BFS on MiniGrid, the PPO expert on MetaDrive.
+pub fn make_expert(env: &dyn Env, actions: ActionSet) -> Result<Box<dyn Expert>, ExpertError> {
+    make_named_expert(env, actions, None)
+}
+
+/// The expert called `name` (see [`EXPERT_NAMES`]; `None`: the environment's default) for
+/// `env`, or an error saying which experts the environment has.
+pub fn make_named_expert(env: &dyn Env, actions: ActionSet, name: Option<&str>) -> Result<Box<dyn Expert>, ExpertError> {
+    let any = env.unwrapped();
+    if any.downcast_ref::<MiniGrid>().is_some() {
+        return match name {
+            None | Some("bfs") => Ok(Box::new(MiniGridExpert::new(actions))),
+            Some(other) => Err(ExpertError::Unknown { name: other.to_string(), env: env.id().to_string(), known: "bfs".into() }),
+        };
+    }
+    if any.downcast_ref::<MetaDrive>().is_some() {
+        return match name {
+            None | Some("ppo") => Ok(Box::new(MetaDrivePpoExpert::deterministic())),
+            Some("ppo-sampled") => Ok(Box::new(MetaDrivePpoExpert::sampled(0))),
+            Some(other) => Err(ExpertError::Unknown { name: other.to_string(), env: env.id().to_string(), known: "ppo, ppo-sampled".into() }),
+        };
+    }
+    Err(ExpertError::Unsupported(env.id().to_string()))
 }

@@ -2,8 +2,10 @@
 
 use std::process::ExitCode;
 
-use aim_envs::registry::ActionSet;
-use aim_learn::expert::make_expert;
+use aim_envs::metadrive::env::Split;
+use aim_envs::registry::MakeOptions;
+use aim_envs::{Info, Metrics};
+use aim_learn::expert::make_named_expert;
 use anyhow::Context;
 
 #[derive(Debug, clap::Subcommand)]
@@ -21,8 +23,19 @@ pub struct EvalArgs {
     #[arg(long, default_value_t = 100, allow_negative_numbers = true, value_parser = clap::value_parser!(u64).range(1..))]
     episodes: u64,
     /// Seed of the first episode; episode i is reset with seed + i.
-    #[arg(long, default_value_t = 0, allow_negative_numbers = true)]
-    seed: u64,
+    #[arg(long, allow_negative_numbers = true)]
+    seed: Option<u64>,
+    /// Which expert (MiniGrid: bfs; MetaDrive: ppo, ppo-sampled, planner). Default: the
+    /// environment's own.
+    #[arg(long)]
+    expert: Option<String>,
+    /// MetaDrive: the scenario split, train (seeds 100-149) or test (seeds 1000-1049). With a
+    /// split and no --seed, the episodes run the split's scenarios in order.
+    #[arg(long)]
+    split: Option<Split>,
+    /// MetaDrive: a scenario file in the fixture format (MetaDrive's exact scenarios).
+    #[arg(long)]
+    scenarios: Option<String>,
     /// Print one JSON object instead of text.
     #[arg(long)]
     json: bool,
@@ -37,23 +50,57 @@ pub struct EvalReport {
     pub success_rate: f64,
     pub mean_return: f64,
     pub mean_length: f64,
+    /// Driving only: mean route completion at the episode end.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub route_completion: Option<f64>,
+    /// Driving only: share of episodes with at least one crash into a vehicle or an object.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub crash_rate: Option<f64>,
+    /// Driving only: share of episodes that ended out of the road.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub out_of_road_rate: Option<f64>,
+    /// Driving only: mean episode cost.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub mean_cost: Option<f64>,
 }
 
-/// The environment's expert alone on `episodes` episodes with seeds `seed..`.
-pub fn evaluate_expert(env_id: &str, episodes: u64, seed: u64) -> anyhow::Result<EvalReport> {
-    let mut env = super::make_env(env_id)?;
+/// Per-episode driving figures.
+#[derive(Default)]
+struct DriveTally {
+    route_completion: f64,
+    crashed: u64,
+    out_of_road: u64,
+    cost: f64,
+    seen: bool,
+}
+
+/// An expert alone on `episodes` episodes with seeds `seed..`.
+pub fn evaluate_expert(env_id: &str, options: &MakeOptions, expert: Option<&str>, episodes: u64, seed: u64) -> anyhow::Result<EvalReport> {
+    let mut env = aim_envs::make_with(env_id, options)?;
     seed.checked_add(episodes).with_context(|| format!("--seed {seed} plus --episodes {episodes} overflows a 64-bit seed"))?;
-    let mut expert = make_expert(&*env, ActionSet::Full)?;
+    let mut expert = make_named_expert(&*env, options.actions, expert)?;
     let (mut successes, mut total_return, mut total_len) = (0u64, 0.0f64, 0u64);
+    let mut drive = DriveTally::default();
     for i in 0..episodes {
         let seed = seed + i;
         let (mut obs, _) = env.reset(Some(seed));
+        let mut crashed = false;
         loop {
             let action = expert.act(&*env, &obs).with_context(|| format!("the expert has no action (seed {seed})"))?;
             let step = env.step(&action)?;
             total_return += step.reward;
             total_len += 1;
             successes += step.info.success as u64;
+            if let Info { metrics: Metrics::MetaDrive(m), .. } = &step.info {
+                crashed |= m.crash_vehicle || m.crash_object;
+                if step.done() {
+                    drive.seen = true;
+                    drive.route_completion += m.route_completion;
+                    drive.crashed += crashed as u64;
+                    drive.out_of_road += m.out_of_road as u64;
+                    drive.cost += m.episode_cost;
+                }
+            }
             if step.done() {
                 break;
             }
@@ -61,6 +108,7 @@ pub fn evaluate_expert(env_id: &str, episodes: u64, seed: u64) -> anyhow::Result
         }
     }
     let n = episodes as f64;
+    let d = |x: f64| drive.seen.then_some(x / n);
     Ok(EvalReport {
         env: env_id.to_string(),
         expert: expert.name(),
@@ -68,19 +116,39 @@ pub fn evaluate_expert(env_id: &str, episodes: u64, seed: u64) -> anyhow::Result
         success_rate: successes as f64 / n,
         mean_return: total_return / n,
         mean_length: total_len as f64 / n,
+        route_completion: d(drive.route_completion),
+        crash_rate: d(drive.crashed as f64),
+        out_of_road_rate: d(drive.out_of_road as f64),
+        mean_cost: d(drive.cost),
     })
 }
 
 pub fn run(cmd: Command) -> anyhow::Result<ExitCode> {
     let Command::Eval(args) = cmd;
-    let report = evaluate_expert(&args.env, args.episodes, args.seed)?;
+    let options = MakeOptions { split: args.split, scenarios: args.scenarios.clone(), ..MakeOptions::default() };
+    // A MetaDrive split runs its own scenarios in order unless a seed is given.
+    let seed = args.seed.unwrap_or_else(|| match (aim_envs::registry::METADRIVE_IDS.contains(&args.env.as_str()), args.split) {
+        (true, Some(split)) => split.range().0,
+        (true, None) => Split::Train.range().0,
+        _ => 0,
+    });
+    let report = evaluate_expert(&args.env, &options, args.expert.as_deref(), args.episodes, seed)?;
     if args.json {
         crate::output::print_json(&report)?;
     } else {
-        println!("{} expert on {}, {} episodes (seeds {}..{})", report.expert, report.env, report.episodes, args.seed, args.seed + args.episodes - 1);
-        println!("success rate  {:.3}", report.success_rate);
-        println!("mean return   {:.4}", report.mean_return);
-        println!("mean length   {:.2}", report.mean_length);
+        println!("{} expert on {}, {} episodes (seeds {}..{})", report.expert, report.env, report.episodes, seed, seed + args.episodes - 1);
+        println!("success rate      {:.3}", report.success_rate);
+        println!("mean return       {:.4}", report.mean_return);
+        println!("mean length       {:.2}", report.mean_length);
+        let opt = |name: &str, v: Option<f64>| {
+            if let Some(v) = v {
+                println!("{name:<18}{v:.3}");
+            }
+        };
+        opt("route completion", report.route_completion);
+        opt("crash rate", report.crash_rate);
+        opt("out-of-road rate", report.out_of_road_rate);
+        opt("mean cost", report.mean_cost);
     }
     Ok(ExitCode::SUCCESS)
 }

@@ -188,7 +188,7 @@ pub fn run(args: SweepArgs) -> anyhow::Result<ExitCode> {
 
 /// The expert's own success and return on the evaluation seeds (0..50).
 fn expert_row(env_id: &str) -> anyhow::Result<(f64, f64)> {
-    let r = super::expert::evaluate_expert(env_id, 50, 0)?;
+    let r = super::expert::evaluate_expert(env_id, &aim_envs::registry::MakeOptions::default(), None, 50, 0)?;
     Ok((r.success_rate, r.mean_return))
 }
 

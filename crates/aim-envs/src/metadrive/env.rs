@@ -231,6 +231,8 @@ pub struct MetaDrive {
     scan: Vec<f32>,
     detections: Vec<Detection>,
     obstacles: Vec<Obstacle>,
+    last_obs: [f32; OBS_DIM],
+    last_others: Vec<OtherVehicle>,
     last_action: [f64; 2],
     last_position: [f64; 2],
     last_heading_dir: [f64; 2],
@@ -258,6 +260,8 @@ impl MetaDrive {
             scan: vec![1.0; 240],
             detections: Vec::new(),
             obstacles: Vec::new(),
+            last_obs: [0.0; OBS_DIM],
+            last_others: Vec::new(),
             last_action: [0.0; 2],
             last_position: [0.0; 2],
             last_heading_dir: [1.0, 0.0],
@@ -372,38 +376,43 @@ impl MetaDrive {
         self.traffic.push_obstacles(TRAFFIC_ID0, &mut self.obstacles);
     }
 
-    /// The current observation in the configured layout.
-    pub fn observe(&mut self) -> Observation {
+    /// Observes the current state and returns it in the configured layout.
+    fn observe(&mut self) -> Observation {
+        self.compute_observation();
         let v = match self.cfg.obs {
-            ObsLayout::Lidar259 => self.observation().to_vec(),
-            ObsLayout::WithOthers275 => self.observation_with_others().to_vec(),
+            ObsLayout::Lidar259 => self.last_obs.to_vec(),
+            ObsLayout::WithOthers275 => self.expert_observation().to_vec(),
         };
         Observation::Vector(v)
     }
 
-    /// The 259-float observation (`LidarStateObservation`).
-    pub fn observation(&mut self) -> [f32; OBS_DIM] {
+    /// The latest 259-float observation (`LidarStateObservation`), as returned by the last
+    /// reset or step.
+    pub fn observation(&self) -> &[f32; OBS_DIM] {
+        &self.last_obs
+    }
+
+    /// The latest observation in the 275-float layout: the 259 with the 4 nearest vehicles in
+    /// range (MetaDrive's PPO expert's input: vehicles whose footprint touches the 50 m disc,
+    /// nearest centre first), whatever layout the agent sees.
+    pub fn expert_observation(&self) -> [f32; OBS_DIM_WITH_OTHERS] {
+        expert_observation(&self.last_obs, &self.last_others)
+    }
+
+    fn compute_observation(&mut self) {
         let mut out = [0.0f32; OBS_DIM];
         self.state_obs(&mut out[..19]);
         self.gather_obstacles();
         let st = self.ego.state().clone();
         self.lidar.scan_detect(Vec2::from(st.position), st.heading, &self.obstacles, Some(EGO_ID), &mut self.scan, &mut self.detections);
         out[19..].copy_from_slice(&self.scan);
-        out
-    }
-
-    /// The 275-float observation: the 259 with the 4 nearest vehicles in range (MetaDrive's PPO
-    /// expert's input; vehicles whose footprint touches the 50 m disc, nearest centre first).
-    pub fn observation_with_others(&mut self) -> [f32; OBS_DIM_WITH_OTHERS] {
-        let base = self.observation();
-        let st = self.ego.state().clone();
-        let mut others = Vec::with_capacity(4);
+        self.last_obs = out;
+        self.last_others.clear();
         for d in self.detections.iter().take(4) {
             let o = &self.obstacles[d.index];
             let vel = self.traffic.velocity_of(d.id, TRAFFIC_ID0).unwrap_or([0.0, 0.0]);
-            others.push(OtherVehicle::from_world(st.position, st.heading, st.velocity, o.center().into(), vel));
+            self.last_others.push(OtherVehicle::from_world(st.position, st.heading, st.velocity, o.center().into(), vel));
         }
-        expert_observation(&base, &others)
     }
 
     /// Entries 0..19: lateral distances, heading, speed, steering, last action, yaw change,
