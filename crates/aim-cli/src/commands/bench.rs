@@ -53,6 +53,10 @@ pub struct EnvArgs {
     /// Seed of the first reset and of the random actions.
     #[arg(long, default_value_t = 0, allow_negative_numbers = true)]
     seed: u64,
+    /// Drive with this expert instead of random actions (e.g. `ppo` on MetaDrive, where random
+    /// actions leave the road within a few steps); only the environment's steps are timed.
+    #[arg(long)]
+    expert: Option<String>,
     /// Print one JSON object instead of text.
     #[arg(long)]
     json: bool,
@@ -94,17 +98,34 @@ pub fn run(cmd: Command) -> anyhow::Result<ExitCode> {
     };
     let mut env = super::make_env(&args.env)?;
     let space = env.action_space();
-    env.reset(Some(args.seed));
+    let mut expert = match &args.expert {
+        Some(name) => Some(aim_learn::expert::make_named_expert(&*env, aim_envs::registry::ActionSet::Full, Some(name))?),
+        None => None,
+    };
+    let (mut obs, _) = env.reset(Some(args.seed));
     let mut episodes = 0;
+    let mut step_secs = 0.0;
     let start = Instant::now();
     for t in 0..args.steps {
-        let step = env.step(&random_action(&space, args.seed, t))?;
-        if step.done() {
+        let action = match &mut expert {
+            Some(e) => e.act(&*env, &obs)?,
+            None => random_action(&space, args.seed, t),
+        };
+        let t0 = expert.as_ref().map(|_| Instant::now());
+        let step = env.step(&action)?;
+        if let Some(t0) = t0 {
+            step_secs += t0.elapsed().as_secs_f64();
+        }
+        let done = step.done();
+        obs = step.obs;
+        if done {
             episodes += 1;
-            env.reset(None);
+            obs = env.reset(None).0;
         }
     }
-    let step_secs = start.elapsed().as_secs_f64();
+    if expert.is_none() {
+        step_secs = start.elapsed().as_secs_f64();
+    }
     let resets = (args.steps / 100).max(1_000);
     let start = Instant::now();
     for i in 0..resets {
@@ -122,7 +143,8 @@ pub fn run(cmd: Command) -> anyhow::Result<ExitCode> {
     if args.json {
         crate::output::print_json(&report)?;
     } else {
-        println!("{}: {} random steps ({} episodes) on one thread", report.env, report.steps, report.episodes);
+        let how = args.expert.as_deref().map_or("random".to_string(), |e| format!("{e}-expert"));
+        println!("{}: {} {how} steps ({} episodes) on one thread", report.env, report.steps, report.episodes);
         println!("steps/s   {:.0}", report.steps_per_s);
         println!("resets/s  {:.0}", report.resets_per_s);
     }

@@ -21,9 +21,22 @@ pub struct Args {
     /// Print the layout in the terminal.
     #[arg(long)]
     ascii: bool,
-    /// Pixels a grid cell in the PNG.
+    /// Pixels a grid cell in the PNG (MiniGrid).
     #[arg(long, default_value_t = 32, value_parser = clap::value_parser!(u32).range(4..=256))]
     tile: u32,
+    /// Pixels per metre (MetaDrive).
+    #[arg(long, default_value_t = 4.0)]
+    scale: f64,
+    /// MetaDrive: the scenario split (train or test); the seed selects a scenario of it.
+    #[arg(long)]
+    split: Option<aim_envs::metadrive::env::Split>,
+    /// MetaDrive: drive one episode with this expert (ppo, ppo-sampled, planner) and draw its
+    /// trajectory on the map (needs --episode).
+    #[arg(long, requires = "episode")]
+    expert: Option<String>,
+    /// MetaDrive: draw the whole episode driven by --expert instead of the state after reset.
+    #[arg(long, requires = "expert")]
+    episode: bool,
 }
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
@@ -34,6 +47,12 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         if out.extension().is_none_or(|e| !e.eq_ignore_ascii_case("png")) {
             anyhow::bail!("--out `{}`: expected a file name ending in .png", out.display());
         }
+    }
+    if aim_envs::registry::METADRIVE_IDS.contains(&args.env.as_str()) {
+        return run_metadrive(&args);
+    }
+    if args.split.is_some() || args.expert.is_some() {
+        anyhow::bail!("--split and --expert are MetaDrive options; `{}` is not a MetaDrive id", args.env);
     }
     let mut env = super::make_env(&args.env)?;
     env.reset(Some(args.seed));
@@ -47,6 +66,60 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         crate::output::write_atomic(out, &png)?;
         eprintln!("wrote {} ({}x{})", out.display(), img.width, img.height);
     }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// A MetaDrive scenario top-down: after reset, or with the trajectory of an expert's episode.
+fn run_metadrive(args: &Args) -> anyhow::Result<ExitCode> {
+    use aim_envs::metadrive::env::MetaDrive;
+    use aim_envs::metadrive::render::{render as draw, Scale};
+    if args.ascii {
+        anyhow::bail!("--ascii is a MiniGrid option");
+    }
+    if !(args.scale.is_finite() && args.scale > 0.0 && args.scale <= 64.0) {
+        anyhow::bail!("--scale {}: expected pixels per metre in (0, 64]", args.scale);
+    }
+    let options = aim_envs::registry::MakeOptions { split: args.split, ..Default::default() };
+    let mut env = aim_envs::make_with(&args.env, &options)?;
+    let (mut obs, _) = env.reset(Some(args.seed));
+    let mut trajectory = Vec::new();
+    let mut summary = String::new();
+    if let Some(name) = &args.expert {
+        let mut expert = aim_learn::expert::make_named_expert(&*env, aim_envs::registry::ActionSet::Full, Some(name))?;
+        let md: &MetaDrive = env.unwrapped().downcast_ref().expect("a MetaDrive id");
+        trajectory.push(md.ego().state().position);
+        let mut ret = 0.0;
+        loop {
+            let action = expert.act(&*env, &obs)?;
+            let step = env.step(&action)?;
+            ret += step.reward;
+            let md: &MetaDrive = env.unwrapped().downcast_ref().expect("a MetaDrive id");
+            trajectory.push(md.ego().state().position);
+            if step.done() {
+                let m = md.metrics();
+                summary = format!(
+                    "{} steps, return {ret:.1}, {}, route completion {:.2}, cost {}",
+                    md.elapsed_steps(),
+                    if m.arrive_dest { "arrived" } else if m.out_of_road { "out of road" } else { "time limit" },
+                    m.route_completion,
+                    m.episode_cost
+                );
+                break;
+            }
+            obs = step.obs;
+        }
+    }
+    let md: &MetaDrive = env.unwrapped().downcast_ref().expect("a MetaDrive id");
+    let mut scene = md.scene().expect("after reset");
+    if !trajectory.is_empty() {
+        scene.trajectory = Some(trajectory);
+    }
+    let img = draw(&scene, Scale::PixelsPerMetre(args.scale));
+    let out = args.out.as_ref().expect("checked above");
+    let png = encode_png(img.width as u32, img.height as u32, &img.data)?;
+    crate::output::write_atomic(out, &png)?;
+    let scenario = md.metrics().scenario;
+    eprintln!("wrote {} ({}x{}), scenario {scenario}{}", out.display(), img.width, img.height, if summary.is_empty() { String::new() } else { format!(": {summary}") });
     Ok(ExitCode::SUCCESS)
 }
 

@@ -601,25 +601,23 @@ pub fn build_scenario(cfg: &DriveConfig, seed: u64) -> Result<Scenario, EnvError
 }
 
 
-/// The toy scenario's objects: a row of cones across the two left lanes of the straight and a
-/// barrier (roadblock) in the right lane further on, so the car must weave.
+/// The toy scenario's objects: on the straight, a row of 10 cones closing the left lane from 30%
+/// of its length, and a barrier (roadblock) in the right lane at 70%, so the car must keep to the
+/// middle lane or weave between them.
 fn toy_accidents(map: &Map) -> Accidents {
     use super::accidents::{StaticKind, StaticObject};
     let mut acc = Accidents::none();
     let Some(block) = map.blocks.iter().find(|b| b.block_type == super::blocks::BlockType::Straight) else { return acc };
     let Some((road, lanes)) = block.network.roads().find(|(r, _)| !r.is_negative()) else { return acc };
     let len = lanes[0].length();
-    for i in 0..2 {
-        let lane = &lanes[i];
-        for k in 0..5 {
-            let s = len * 0.3 + k as f64 * 2.0;
-            let lat = -lane.width / 2.0 + 0.35 + 0.7 * (k % 5) as f64;
-            acc.objects.push(StaticObject::new(StaticKind::Cone, lane.position(s, lat.min(lane.width / 2.0 - 0.2)), lane.heading_at(s), road.lane(i)));
-        }
+    for k in 0..10 {
+        let s = len * 0.3 + k as f64 * 2.0;
+        acc.objects.push(StaticObject::new(StaticKind::Cone, lanes[0].position(s, 0.0), lanes[0].heading_at(s), road.lane(0)));
     }
     let last = lanes.len() - 1;
-    let s = len * 0.75;
+    let s = len * 0.7;
     acc.objects.push(StaticObject::new(StaticKind::Barrier, lanes[last].position(s, 0.0), lanes[last].heading_at(s), road.lane(last)));
+    acc.accident_lanes = vec![road.lane(0), road.lane(last)];
     acc
 }
 
@@ -777,10 +775,34 @@ pub fn load_scenarios(text: &str) -> Result<HashMap<u64, Value>, String> {
     Ok(out)
 }
 
-#[allow(dead_code)]
-fn vehicle_class_of(kind: ObstacleKind) -> Option<VehicleClass> {
-    match kind {
-        ObstacleKind::Vehicle(c) => Some(c),
-        _ => None,
+
+impl MetaDrive {
+    /// The current scene for the renderer: the map, accident objects, traffic (parked or
+    /// driving), broken-down cars and the ego; `None` before the first reset.
+    pub fn scene(&self) -> Option<super::render::Scene<'_>> {
+        use super::render::{Scene, SceneVehicle, VehicleKind};
+        use super::traffic::TrafficState;
+        let scen = self.scen.as_deref()?;
+        let mut scene = Scene::new(&scen.map);
+        scene.objects = self.statics.clone();
+        for o in &self.broken {
+            if let (ObstacleKind::Vehicle(class), super::geometry::Shape::Box(b)) = (o.kind, o.shape) {
+                scene.vehicles.push(SceneVehicle::new(VehicleKind::BrokenDown, class, b.center.into(), b.heading));
+            }
+        }
+        for v in self.traffic.vehicles() {
+            let kind = match v.state {
+                TrafficState::Parked => VehicleKind::Parked,
+                TrafficState::Driving => VehicleKind::Traffic,
+                TrafficState::Removed => continue,
+            };
+            let st = v.vehicle.state();
+            scene.vehicles.push(SceneVehicle::new(kind, v.class, st.position, st.heading));
+        }
+        let st = self.ego.state();
+        scene.vehicles.push(SceneVehicle::new(VehicleKind::Ego, VehicleClass::Default, st.position, st.heading));
+        scene.legend = true;
+        Some(scene)
     }
 }
+

@@ -23,6 +23,7 @@ pub mod lidar;
 pub mod map;
 pub mod navigation;
 pub mod network;
+pub mod planner;
 pub mod ppo_expert;
 pub mod random_state;
 pub mod render;

@@ -1,0 +1,930 @@
+//! A privileged rule-based driver for [`MetaDrive`]: it reads the true state (lanes, route,
+//! objects, traffic) and drives the route. It serves as an expert for imitation learning and as a
+//! check that every scenario is solvable.
+//!
+//! Each step, [`Planner::act`]:
+//! 1. locates the ego on the route: route road `k`, lane slot (0 = leftmost) and `s` along it;
+//! 2. projects every obstacle (cones, warning triangles, barriers, broken-down cars, traffic) onto
+//!    the route's lanes as longitudinal intervals that would block a car driving at the lane
+//!    centre (with a clearance margin); a lane that ends without continuing into the next route
+//!    road counts as blocked at its end;
+//! 3. chooses the target lane: on the current road, the reachable lane (across broken lines only)
+//!    with the longest free distance ahead, with hysteresis; one lane at a time, only when the
+//!    neighbour lane has room ahead and behind and the dividing line may be crossed for the
+//!    whole manoeuvre;
+//! 4. builds the path along the target lane's chain of successor lanes, with a lane change
+//!    blended in as a cosine lateral offset over `3 s` of travel (lateral acceleration under
+//!    about 2 m/s^2);
+//! 5. steers by pure pursuit from the pose predicted 0.25 s ahead (the car's yaw lags), with a
+//!    look-ahead growing with speed;
+//! 6. sets the speed: the minimum of a curvature limit along the path (lateral acceleration
+//!    `max_lat_accel`, reached with a comfortable deceleration) and an IDM-style interaction
+//!    term with the nearest blocker on the path; the acceleration becomes throttle or brake by
+//!    the vehicle's own engine and brake forces.
+//!
+//! Frames and signs follow [`super::lane`]: world x/y in metres, headings in radians
+//! anticlockwise, lane lateral coordinates positive to the right. Actions: steering in [-1, 1]
+//! (positive = left, times the 40 deg maximum wheel angle), throttle in [0, 1], brake as negative
+//! throttle.
+//!
+//! The planner is deterministic: the same environment state gives the same action.
+
+use super::env::{MetaDrive, Scenario};
+use super::geometry::{Obstacle, Shape, Vec2};
+use super::navigation::LaneTable;
+use super::traffic::TrafficState;
+use crate::{Action, Env};
+
+/// Duration of one environment step, in seconds.
+const DT: f64 = 0.1;
+/// A lane's end and a lane's start closer than this are connected (m).
+const CONNECT_TOLERANCE: f64 = 0.6;
+
+/// Tuning of the [`Planner`].
+#[derive(Clone, Debug, PartialEq)]
+pub struct PlannerConfig {
+    /// Cruise speed on straight roads (m/s).
+    pub cruise_speed: f64,
+    /// Largest lateral acceleration planned on arcs (m/s^2).
+    pub max_lat_accel: f64,
+    /// Deceleration planned when slowing for bends (m/s^2).
+    pub comfort_decel: f64,
+    /// Largest acceleration requested (m/s^2).
+    pub max_accel: f64,
+    /// Hardest deceleration requested (m/s^2).
+    pub max_decel: f64,
+    /// How far ahead lanes are compared (m).
+    pub horizon: f64,
+    /// Clearance kept between the ego's side and a static object when passing it (m).
+    pub static_margin: f64,
+    /// Clearance kept between the ego's side and another vehicle when passing it (m).
+    pub vehicle_margin: f64,
+    /// Standstill gap to the blocker ahead, bumper to nearest point (m).
+    pub min_gap: f64,
+    /// Time headway to a leader (s).
+    pub time_headway: f64,
+    /// A lane must be this much freer (m) than the current one to change into it.
+    pub change_hysteresis: f64,
+    /// Duration of a lane change at the current speed (s); the blend length is
+    /// `speed * change_time`, at least `min_change_length`.
+    pub change_time: f64,
+    /// Shortest lane-change blend (m).
+    pub min_change_length: f64,
+    /// Pure-pursuit look-ahead: `lookahead_base + lookahead_gain * speed` (m, s).
+    pub lookahead_base: f64,
+    /// See `lookahead_base`.
+    pub lookahead_gain: f64,
+    /// Pose prediction time compensating the steering lag (s).
+    pub lag_compensation: f64,
+}
+
+impl Default for PlannerConfig {
+    fn default() -> Self {
+        PlannerConfig {
+            cruise_speed: 14.0,
+            max_lat_accel: 2.5,
+            comfort_decel: 2.0,
+            max_accel: 2.5,
+            max_decel: 8.0,
+            horizon: 150.0,
+            static_margin: 0.35,
+            vehicle_margin: 0.5,
+            min_gap: 4.0,
+            time_headway: 1.2,
+            change_hysteresis: 10.0,
+            change_time: 3.0,
+            min_change_length: 14.0,
+            lookahead_base: 3.0,
+            lookahead_gain: 0.7,
+            lag_compensation: 0.25,
+        }
+    }
+}
+
+/// What blocks a lane.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum BlockerKind {
+    /// A cone, warning triangle or barrier.
+    Static,
+    /// A traffic vehicle (parked or driving) or a broken-down car.
+    Vehicle,
+    /// The lane ends without continuing into the next route road.
+    LaneEnd,
+}
+
+/// An obstacle's extent along one lane: it would touch a car centred on the lane (plus margin)
+/// for `s0 <= s <= s1`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Blocker {
+    /// Near end along the lane (m).
+    s0: f64,
+    /// Far end along the lane (m).
+    s1: f64,
+    /// Its speed along the lane (m/s; 0 for static objects).
+    speed: f64,
+    kind: BlockerKind,
+}
+
+/// The first blocker found along a chain of lanes.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Hit {
+    /// Distance from the query point to the blocker's near end, along the lanes (m; negative when
+    /// the blocker already overlaps the query point; infinite when none within the horizon).
+    pub dist: f64,
+    /// The blocker's speed along the lane (m/s).
+    pub speed: f64,
+    /// What it is (`None` when nothing was found).
+    pub kind: Option<BlockerKind>,
+}
+
+impl Hit {
+    const FREE: Hit = Hit { dist: f64::INFINITY, speed: 0.0, kind: None };
+}
+
+/// One lane of a route road.
+#[derive(Clone, Debug)]
+struct RouteLane {
+    /// Index into the scenario's [`LaneTable`].
+    entry: usize,
+    /// Length (m).
+    length: f64,
+    /// Slots of the next route road's lanes whose start meets this lane's end.
+    succ: Vec<usize>,
+    /// Whether the line to the left neighbour (slot - 1) may be crossed.
+    left_ok: bool,
+    /// Whether the line to the right neighbour (slot + 1) may be crossed.
+    right_ok: bool,
+}
+
+/// The route as a chain of roads with their lanes' connections.
+#[derive(Clone, Debug)]
+struct RouteGraph {
+    seed: u64,
+    /// Table road index of each route road.
+    roads: Vec<usize>,
+    /// Lanes of each route road, by slot.
+    lanes: Vec<Vec<RouteLane>>,
+    /// Static blockers (objects and broken-down cars) per route road and slot, sorted by `s0`.
+    statics: Vec<Vec<Vec<Blocker>>>,
+}
+
+impl RouteGraph {
+    fn new(scen: &Scenario, route_roads: &[usize], statics: &[Obstacle], broken: &[Obstacle], cfg: &PlannerConfig, half_width: f64) -> RouteGraph {
+        let t = &scen.table;
+        let mut lanes: Vec<Vec<RouteLane>> = Vec::with_capacity(route_roads.len());
+        for &r in route_roads {
+            let range = t.road_lanes(r);
+            let n = range.len();
+            let road_lanes = range
+                .clone()
+                .enumerate()
+                .map(|(slot, e)| {
+                    let lane = &t.lanes[e].lane;
+                    let left_ok = slot > 0 && {
+                        let other = &t.lanes[range.start + slot - 1].lane;
+                        !lane.line_types[0].is_prohibited() && !other.line_types[1].is_prohibited()
+                    };
+                    let right_ok = slot + 1 < n && {
+                        let other = &t.lanes[range.start + slot + 1].lane;
+                        !lane.line_types[1].is_prohibited() && !other.line_types[0].is_prohibited()
+                    };
+                    RouteLane { entry: e, length: lane.length(), succ: Vec::new(), left_ok, right_ok }
+                })
+                .collect();
+            lanes.push(road_lanes);
+        }
+        for k in 0..route_roads.len().saturating_sub(1) {
+            let next: Vec<[f64; 2]> = lanes[k + 1].iter().map(|l| t.lanes[l.entry].lane.start()).collect();
+            for l in lanes[k].iter_mut() {
+                let end = t.lanes[l.entry].lane.end();
+                l.succ = next
+                    .iter()
+                    .enumerate()
+                    .filter(|(_, p)| (p[0] - end[0]).hypot(p[1] - end[1]) < CONNECT_TOLERANCE)
+                    .map(|(j, _)| j)
+                    .collect();
+            }
+        }
+        let mut g = RouteGraph { seed: scen.seed, roads: route_roads.to_vec(), statics: Vec::new(), lanes };
+        let mut st: Vec<Vec<Vec<Blocker>>> = g.lanes.iter().map(|ls| vec![Vec::new(); ls.len()]).collect();
+        for o in statics {
+            g.project(t, &o.shape, 0.0, BlockerKind::Static, half_width + cfg.static_margin, 0, &mut st);
+        }
+        for o in broken {
+            g.project(t, &o.shape, 0.0, BlockerKind::Vehicle, half_width + cfg.vehicle_margin, 0, &mut st);
+        }
+        for road in st.iter_mut() {
+            for l in road.iter_mut() {
+                l.sort_by(|a, b| a.s0.total_cmp(&b.s0));
+            }
+        }
+        g.statics = st;
+        g
+    }
+
+    /// Adds the blocker intervals of `shape` (moving at `velocity_along` along each lane, see
+    /// [`project_shape`]) to the lanes of route roads `k_from..` that it would touch.
+    #[allow(clippy::too_many_arguments)]
+    fn project(&self, t: &LaneTable, shape: &Shape, speed: f64, kind: BlockerKind, reach: f64, k_from: usize, out: &mut [Vec<Vec<Blocker>>]) {
+        let c: [f64; 2] = shape.center().into();
+        let rad = shape.bounding_radius();
+        for k in k_from..self.lanes.len() {
+            for (slot, l) in self.lanes[k].iter().enumerate() {
+                let e = &t.lanes[l.entry];
+                if !e.in_bounds(c, rad) {
+                    continue;
+                }
+                if let Some((s0, s1)) = project_shape(&e.lane, shape, reach) {
+                    out[k][slot].push(Blocker { s0, s1, speed, kind });
+                }
+            }
+        }
+    }
+
+    fn lane_count(&self, k: usize) -> usize {
+        self.lanes[k].len()
+    }
+}
+
+/// The interval `[s0, s1]` along `lane` over which `shape` comes within `reach` of the lane's
+/// centre line, if it does anywhere on the lane (with 10 m of slack beyond either end).
+fn project_shape(lane: &super::lane::Lane, shape: &Shape, reach: f64) -> Option<(f64, f64)> {
+    let (mut s0, mut s1, mut l0, mut l1) = (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
+    match shape {
+        Shape::Box(b) => {
+            for p in b.corners() {
+                let (s, l) = lane.local_coordinates(p.into());
+                s0 = s0.min(s);
+                s1 = s1.max(s);
+                l0 = l0.min(l);
+                l1 = l1.max(l);
+            }
+        }
+        Shape::Circle(c) => {
+            let (s, l) = lane.local_coordinates(c.center.into());
+            s0 = s - c.radius;
+            s1 = s + c.radius;
+            l0 = l - c.radius;
+            l1 = l + c.radius;
+        }
+    }
+    let len = lane.length();
+    if s1 < -10.0 || s0 > len + 10.0 || s1 - s0 > 20.0 {
+        return None;
+    }
+    (l1 > -reach && l0 < reach).then_some((s0, s1))
+}
+
+/// The ego's place on the route.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Place {
+    /// Route road.
+    k: usize,
+    /// Lane slot on it.
+    slot: usize,
+    /// Longitudinal coordinate on that lane (m).
+    s: f64,
+    /// Lateral coordinate (m, positive right).
+    lat: f64,
+}
+
+/// A lane change in progress: the lateral offset (relative to the target lane) blends from
+/// `offset` to 0 between odometer readings `start` and `start + length`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Blend {
+    start: f64,
+    length: f64,
+    offset: f64,
+}
+
+impl Blend {
+    /// The planned lateral offset at odometer reading `odo` (m).
+    fn offset_at(&self, odo: f64) -> f64 {
+        let u = ((odo - self.start) / self.length).clamp(0.0, 1.0);
+        self.offset * 0.5 * (1.0 + (std::f64::consts::PI * u).cos())
+    }
+}
+
+/// One point of the planned path.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct PathPoint {
+    /// World position (m).
+    p: [f64; 2],
+    /// Distance from the ego's projection along the path (m).
+    d: f64,
+    /// Curvature magnitude of the lane there (1/m).
+    kappa: f64,
+}
+
+/// What the planner decided at the last step (for diagnostics).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Decision {
+    /// Route road index, lane slot and `s` of the ego.
+    pub place: Option<(usize, usize, f64, f64)>,
+    /// Target lane slot on the ego's route road.
+    pub target_slot: Option<usize>,
+    /// Nearest blocker on the path.
+    pub leader: Option<Hit>,
+    /// Speed the curvature limit allows now (m/s).
+    pub curve_speed: f64,
+    /// Acceleration requested (m/s^2).
+    pub accel: f64,
+    /// The action.
+    pub action: [f32; 2],
+}
+
+/// The privileged planner; see the module documentation.
+#[derive(Clone, Debug)]
+pub struct Planner {
+    cfg: PlannerConfig,
+    graph: Option<RouteGraph>,
+    /// Target lane: route road and slot.
+    target: Option<(usize, usize)>,
+    blend: Option<Blend>,
+    /// Distance driven this episode (m).
+    odo: f64,
+    /// Steps since the last lane change began.
+    since_change: usize,
+    /// Last step seen (to detect resets).
+    last_step: usize,
+    /// Last ego route road (localisation never goes back).
+    last_k: usize,
+    /// Dynamic blockers, per route road and slot (reused buffers).
+    dynamic: Vec<Vec<Vec<Blocker>>>,
+    decision: Decision,
+}
+
+impl Default for Planner {
+    fn default() -> Self {
+        Planner::new(PlannerConfig::default())
+    }
+}
+
+/// Summary of one episode driven by the planner.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct EpisodeReport {
+    /// Scenario seed.
+    pub seed: u64,
+    /// Steps taken.
+    pub steps: usize,
+    /// Sum of rewards.
+    pub ret: f64,
+    /// Sum of costs.
+    pub cost: f64,
+    /// Whether it ended at the destination.
+    pub success: bool,
+    /// Whether it ended out of road.
+    pub out_of_road: bool,
+    /// Steps with a vehicle contact.
+    pub crash_vehicle_steps: usize,
+    /// Steps with a static-object contact.
+    pub crash_object_steps: usize,
+    /// Final route completion.
+    pub route_completion: f64,
+    /// Ego positions (m), one per step including the start, when recorded.
+    pub trajectory: Vec<[f64; 2]>,
+}
+
+impl Planner {
+    /// A planner with `cfg`.
+    pub fn new(cfg: PlannerConfig) -> Planner {
+        Planner {
+            cfg,
+            graph: None,
+            target: None,
+            blend: None,
+            odo: 0.0,
+            since_change: usize::MAX / 2,
+            last_step: 0,
+            last_k: 0,
+            dynamic: Vec::new(),
+            decision: Decision::default(),
+        }
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &PlannerConfig {
+        &self.cfg
+    }
+
+    /// Forgets the episode (call after `env.reset`; [`Planner::act`] also detects a new episode
+    /// by the environment's step counter or scenario).
+    pub fn reset(&mut self) {
+        self.target = None;
+        self.blend = None;
+        self.odo = 0.0;
+        self.since_change = usize::MAX / 2;
+        self.last_step = 0;
+        self.last_k = 0;
+        self.decision = Decision::default();
+    }
+
+    /// What the planner decided at the last step.
+    pub fn decision(&self) -> &Decision {
+        &self.decision
+    }
+
+    /// The action `[steering, throttle]` for the environment's current state; `[0, -1]` (brake)
+    /// before the first reset.
+    pub fn act(&mut self, env: &MetaDrive) -> [f32; 2] {
+        let (Some(scen), Some(nav)) = (env.scenario(), env.navigation()) else {
+            return [0.0, -1.0];
+        };
+        let step = env.elapsed_steps();
+        if step == 0 || step < self.last_step {
+            self.reset();
+        }
+        self.last_step = step;
+        if self.graph.as_ref().is_none_or(|g| g.seed != scen.seed || g.roads != nav.route_roads()) {
+            let hw = env.ego().params().width / 2.0;
+            self.graph = Some(RouteGraph::new(scen, nav.route_roads(), env.static_objects(), env.broken_down_vehicles(), &self.cfg, hw));
+            self.reset();
+        }
+        let Some(graph) = self.graph.take() else { return [0.0, -1.0] };
+        let a = self.act_on(env, scen, &graph);
+        self.graph = Some(graph);
+        self.decision.action = a;
+        a
+    }
+
+    fn act_on(&mut self, env: &MetaDrive, scen: &Scenario, g: &RouteGraph) -> [f32; 2] {
+        let t = &scen.table;
+        let st = env.ego().state().clone();
+        let params = env.ego().params().clone();
+        let v = st.speed();
+        if self.last_step > 0 {
+            self.odo += v * DT;
+        }
+        self.since_change = self.since_change.saturating_add(1);
+        let nav = env.navigation().expect("navigation after reset");
+        let Some(place) = self.locate(env, t, g, nav.current_road(), st.position) else {
+            // Off the route entirely: brake.
+            return [0.0, -1.0];
+        };
+        self.last_k = place.k;
+        self.project_traffic(env, t, g, place.k);
+
+        // Target lane bookkeeping: follow it across road boundaries.
+        let mut target = match self.target {
+            Some((k, slot)) if k == place.k => slot,
+            Some((k, slot)) if k < place.k => {
+                let mut s = slot;
+                let mut ok = true;
+                for kk in k..place.k {
+                    match self.best_successor(g, kk, s) {
+                        Some(n) => s = n,
+                        None => {
+                            ok = false;
+                            break;
+                        }
+                    }
+                }
+                if ok {
+                    s
+                } else {
+                    place.slot
+                }
+            }
+            _ => place.slot,
+        };
+        let hl = params.length / 2.0;
+        let hw = params.width / 2.0;
+        let w = t.lanes[g.lanes[place.k][target].entry].lane.width;
+        // Where the ego is relative to the target lane.
+        let (mut s_t, mut lat_t) = t.lanes[g.lanes[place.k][target].entry].lane.local_coordinates(st.position);
+        let changing = self.blend.is_some_and(|b| self.odo < b.start + b.length) || lat_t.abs() > 0.6 * w;
+        if !changing && self.since_change > 20 {
+            if let Some(n) = self.choose_lane(g, t, place.k, target, s_t, v, hl) {
+                let lane = &t.lanes[g.lanes[place.k][n].entry].lane;
+                let (s_n, lat_n) = lane.local_coordinates(st.position);
+                let length = (v * self.cfg.change_time).max(self.cfg.min_change_length);
+                self.blend = Some(Blend { start: self.odo, length, offset: lat_n });
+                self.since_change = 0;
+                target = n;
+                s_t = s_n;
+                lat_t = lat_n;
+            }
+        }
+        let _ = lat_t;
+        self.target = Some((place.k, target));
+        let blend = self.blend.filter(|b| self.odo < b.start + b.length);
+
+        // The path along the target chain.
+        let d_max = (v * v / (2.0 * self.cfg.comfort_decel) + 40.0).max(60.0);
+        let path = self.build_path(g, t, place.k, target, s_t, blend, d_max);
+
+        // Steering: pure pursuit from the predicted pose.
+        let tp = self.cfg.lag_compensation;
+        let psi = st.heading + st.yaw_rate * tp;
+        let mid = st.heading + st.yaw_rate * tp / 2.0;
+        let pos = [st.position[0] + v * tp * mid.cos(), st.position[1] + v * tp * mid.sin()];
+        let lr = params.rear_axle;
+        let rear = [pos[0] - lr * psi.cos(), pos[1] - lr * psi.sin()];
+        let ld = self.cfg.lookahead_base + self.cfg.lookahead_gain * v;
+        let wheelbase = params.wheelbase();
+        let mut steer = 0.0;
+        if let Some(tg) = path.iter().find(|p| {
+            let dx = p.p[0] - rear[0];
+            let dy = p.p[1] - rear[1];
+            dx.hypot(dy) >= ld + lr && dx * psi.cos() + dy * psi.sin() > 0.0
+        }) {
+            let dx = tg.p[0] - rear[0];
+            let dy = tg.p[1] - rear[1];
+            let dist = dx.hypot(dy);
+            let alpha = dy.atan2(dx) - psi;
+            let kappa = 2.0 * alpha.sin() / dist;
+            let delta = (kappa * wheelbase).atan();
+            steer = (delta / params.max_steer).clamp(-1.0, 1.0);
+        }
+
+        // Speed: curvature limit along the path.
+        let reaction = v * 0.3;
+        let mut v_curve = self.cfg.cruise_speed;
+        for p in &path {
+            if p.kappa > 1e-6 {
+                let vl = (self.cfg.max_lat_accel / p.kappa).sqrt();
+                let d = (p.d - reaction).max(0.0);
+                v_curve = v_curve.min((vl * vl + 2.0 * self.cfg.comfort_decel * d).sqrt());
+            }
+        }
+        // Final stretch: nothing to slow for (arrival is checked every step).
+        let a_free = (1.0 * (v_curve - v)).clamp(-self.cfg.max_decel, self.cfg.max_accel);
+        // Interaction with the nearest blocker on the target chain (and on the lane being left
+        // while the change is not done).
+        let mut leader = self.scan(g, place.k, target, s_t, self.cfg.horizon);
+        if place.slot != target && lat_t.abs() > w / 2.0 - hw {
+            let own = self.scan(g, place.k, place.slot, place.s, self.cfg.horizon);
+            if own.dist < leader.dist {
+                leader = own;
+            }
+        }
+        let mut a_int = f64::INFINITY;
+        if leader.kind.is_some() {
+            let gap = leader.dist - hl;
+            let vl = leader.speed.max(0.0);
+            let b = self.cfg.comfort_decel;
+            let s_star = self.cfg.min_gap + (v * self.cfg.time_headway + v * (v - vl) / (2.0 * (self.cfg.max_accel * b).sqrt())).max(0.0);
+            a_int = if gap <= 0.5 { -self.cfg.max_decel } else { self.cfg.max_accel * (1.0 - (s_star / gap).powi(2)) };
+        }
+        let a = a_free.min(a_int).clamp(-self.cfg.max_decel, self.cfg.max_accel);
+        let throttle = accel_to_throttle(a, v, &params);
+        self.decision.place = Some((place.k, place.slot, place.s, place.lat));
+        self.decision.target_slot = Some(target);
+        self.decision.leader = leader.kind.map(|_| leader);
+        self.decision.curve_speed = v_curve;
+        self.decision.accel = a;
+        [steer as f32, throttle as f32]
+    }
+
+    /// The ego's route road, lane and lane coordinates: the lane of route road `k` (from the
+    /// navigation's road, never behind the last one found) nearest laterally, moving on to the
+    /// next route road once past the lane's end.
+    fn locate(&self, env: &MetaDrive, t: &LaneTable, g: &RouteGraph, nav_road: usize, p: [f64; 2]) -> Option<Place> {
+        let _ = env;
+        let nk = g.roads.iter().enumerate().skip(self.last_k).find(|(_, &r)| r == nav_road).map(|(k, _)| k);
+        let mut k = nk.unwrap_or(self.last_k).max(self.last_k);
+        loop {
+            let best = g.lanes[k]
+                .iter()
+                .enumerate()
+                .map(|(slot, l)| {
+                    let (s, lat) = t.lanes[l.entry].lane.local_coordinates(p);
+                    Place { k, slot, s, lat }
+                })
+                .min_by(|a, b| a.lat.abs().total_cmp(&b.lat.abs()))?;
+            let len = g.lanes[k][best.slot].length;
+            if best.s > len && k + 1 < g.roads.len() {
+                k += 1;
+                continue;
+            }
+            return Some(best);
+        }
+    }
+
+    /// Projects traffic vehicles onto the lanes of route roads `k..` (moving vehicles also at
+    /// where they will be within 1.5 s when they cross the lane rather than follow it).
+    fn project_traffic(&mut self, env: &MetaDrive, t: &LaneTable, g: &RouteGraph, k: usize) {
+        if self.dynamic.len() != g.lanes.len() || self.dynamic.iter().zip(&g.lanes).any(|(a, b)| a.len() != b.len()) {
+            self.dynamic = g.lanes.iter().map(|ls| vec![Vec::new(); ls.len()]).collect();
+        }
+        for road in self.dynamic.iter_mut() {
+            for l in road.iter_mut() {
+                l.clear();
+            }
+        }
+        let reach = env.ego().params().width / 2.0 + self.cfg.vehicle_margin;
+        let ego_p = env.ego().state().position;
+        for tv in env.traffic().vehicles() {
+            if tv.state == TrafficState::Removed {
+                continue;
+            }
+            let fp = tv.footprint();
+            let c: [f64; 2] = fp.center.into();
+            if (c[0] - ego_p[0]).hypot(c[1] - ego_p[1]) > self.cfg.horizon + 20.0 {
+                continue;
+            }
+            let vel = tv.vehicle.state().velocity;
+            let speed = vel[0].hypot(vel[1]);
+            let k_from = k.saturating_sub(1);
+            for kk in k_from..g.lanes.len() {
+                for (slot, l) in g.lanes[kk].iter().enumerate() {
+                    let e = &t.lanes[l.entry];
+                    if !e.in_bounds(c, fp.bounding_radius() + speed * 1.5) {
+                        continue;
+                    }
+                    let (s, _) = e.lane.local_coordinates(c);
+                    let dir = e.lane.direction_at(s.clamp(0.0, l.length));
+                    let along = vel[0] * dir[0] + vel[1] * dir[1];
+                    let mut hit = project_shape(&e.lane, &Shape::Box(fp), reach);
+                    // A vehicle crossing or merging: also where it will be.
+                    if speed > 1.0 && along < 0.9 * speed {
+                        for tau in [0.5, 1.0, 1.5] {
+                            let mut b = fp;
+                            b.center = Vec2::new(c[0] + vel[0] * tau, c[1] + vel[1] * tau);
+                            if let Some((s0, s1)) = project_shape(&e.lane, &Shape::Box(b), reach) {
+                                hit = Some(match hit {
+                                    Some((a0, a1)) => (a0.min(s0), a1.max(s1)),
+                                    None => (s0, s1),
+                                });
+                            }
+                        }
+                    }
+                    if let Some((s0, s1)) = hit {
+                        self.dynamic[kk][slot].push(Blocker { s0, s1, speed: along, kind: BlockerKind::Vehicle });
+                    }
+                }
+            }
+        }
+    }
+
+    /// The first blocker along the chain from `(k, slot, s)`, searching `budget` metres. At a
+    /// lane end the best successor (longest free distance) is followed.
+    fn scan(&self, g: &RouteGraph, k: usize, slot: usize, s: f64, budget: f64) -> Hit {
+        self.scan_depth(g, k, slot, s, budget, 0)
+    }
+
+    fn scan_depth(&self, g: &RouteGraph, k: usize, slot: usize, s: f64, budget: f64, depth: usize) -> Hit {
+        let mut best = Hit::FREE;
+        // Blockers whose near end is behind the query point by more than this are passed.
+        let tail = 1.0;
+        let lists = [&g.statics[k][slot], &self.dynamic[k][slot]];
+        for list in lists {
+            for b in list.iter() {
+                if b.s0 >= s - tail && b.s0 - s < best.dist {
+                    best = Hit { dist: b.s0 - s, speed: if b.kind == BlockerKind::Static { 0.0 } else { b.speed }, kind: Some(b.kind) };
+                }
+            }
+        }
+        let l = &g.lanes[k][slot];
+        let remaining = l.length - s;
+        if best.kind.is_some() && best.dist <= remaining {
+            return best;
+        }
+        if remaining > budget || depth > 40 {
+            return best;
+        }
+        if k + 1 >= g.lanes.len() {
+            return best; // the destination road: free beyond its end
+        }
+        if l.succ.is_empty() {
+            let end = Hit { dist: remaining, speed: 0.0, kind: Some(BlockerKind::LaneEnd) };
+            return if end.dist < best.dist { end } else { best };
+        }
+        let mut next = Hit { dist: f64::NEG_INFINITY, speed: 0.0, kind: None };
+        for &j in &l.succ {
+            let h = self.scan_depth(g, k + 1, j, s - l.length, budget, depth + 1);
+            if h.dist > next.dist {
+                next = h;
+            }
+        }
+        if next.dist < best.dist {
+            next
+        } else {
+            best
+        }
+    }
+
+    /// The successor of lane `(k, slot)` with the longest free distance (ties: the first).
+    fn best_successor(&self, g: &RouteGraph, k: usize, slot: usize) -> Option<usize> {
+        let l = &g.lanes[k][slot];
+        let mut best: Option<(usize, f64)> = None;
+        for &j in &l.succ {
+            let h = self.scan(g, k + 1, j, 0.0, self.cfg.horizon);
+            if best.is_none_or(|(_, d)| h.dist > d) {
+                best = Some((j, h.dist));
+            }
+        }
+        best.map(|b| b.0)
+    }
+
+    /// How good lane `slot` of road `k` is from `s`: the free distance ahead, lengthened by what
+    /// a moving leader covers in a while, capped at the horizon.
+    fn lane_score(&self, g: &RouteGraph, k: usize, slot: usize, s: f64) -> f64 {
+        let h = self.scan(g, k, slot, s, self.cfg.horizon);
+        let extra = if h.kind == Some(BlockerKind::Vehicle) { 6.0 * h.speed.max(0.0) } else { 0.0 };
+        (h.dist + extra).min(self.cfg.horizon)
+    }
+
+    /// The neighbour lane to change into now, if any: towards the best-scoring reachable lane,
+    /// when it is freer by the hysteresis, the line may be crossed for the whole manoeuvre, and
+    /// the neighbour has room ahead and behind.
+    fn choose_lane(&self, g: &RouteGraph, t: &LaneTable, k: usize, cur: usize, s: f64, v: f64, hl: f64) -> Option<usize> {
+        let n = g.lane_count(k);
+        let cur_score = self.lane_score(g, k, cur, s);
+        let length = (v * self.cfg.change_time).max(self.cfg.min_change_length);
+        let mut best: Option<(usize, f64)> = None;
+        // Reachable lanes: walk left and right across crossable lines.
+        for dir in [-1i64, 1] {
+            let mut slot = cur as i64;
+            loop {
+                let l = &g.lanes[k][slot as usize];
+                let ok = if dir < 0 { l.left_ok } else { l.right_ok };
+                let nxt = slot + dir;
+                if !ok || nxt < 0 || nxt >= n as i64 {
+                    break;
+                }
+                slot = nxt;
+                let sc = self.lane_score(g, k, slot as usize, s) - 3.0 * (slot - cur as i64).abs() as f64;
+                if best.is_none_or(|(_, b)| sc > b) {
+                    best = Some((slot as usize, sc));
+                }
+            }
+        }
+        let (goal, score) = best?;
+        if score < cur_score + self.cfg.change_hysteresis {
+            return None;
+        }
+        let nb = if goal > cur { cur + 1 } else { cur - 1 };
+        // The neighbour must be free for the manoeuvre (and beyond by a margin).
+        if self.lane_score(g, k, nb, s) < length + 15.0 {
+            return None;
+        }
+        // The crossing happens around half the blend; the line must be crossable until then.
+        if !self.line_crossable(g, k, cur, nb, s, 0.8 * length) {
+            return None;
+        }
+        // Room for vehicles in the neighbour lane.
+        let lane = &t.lanes[g.lanes[k][nb].entry].lane;
+        let _ = lane;
+        if !self.gap_ok(g, k, nb, s, v, hl) {
+            return None;
+        }
+        Some(nb)
+    }
+
+    /// Whether the line between lanes `a` and `b` (neighbours) of road `k` may be crossed from
+    /// `s` for `dist` metres (following successors that stay neighbours).
+    fn line_crossable(&self, g: &RouteGraph, k: usize, a: usize, b: usize, s: f64, dist: f64) -> bool {
+        let la = &g.lanes[k][a];
+        let ok = if b < a { la.left_ok } else { la.right_ok };
+        if !ok {
+            return false;
+        }
+        let remaining = la.length - s;
+        if remaining >= dist || k + 1 >= g.lanes.len() {
+            return true;
+        }
+        let lb = &g.lanes[k][b];
+        for &na in &la.succ {
+            for &nb in &lb.succ {
+                if (na as i64 - nb as i64).abs() == 1 && self.line_crossable(g, k + 1, na, nb, 0.0, dist - remaining) {
+                    return true;
+                }
+            }
+        }
+        false
+    }
+
+    /// Whether vehicles in lane `(k, slot)` leave room around `s` for the ego at speed `v`.
+    fn gap_ok(&self, g: &RouteGraph, k: usize, slot: usize, s: f64, v: f64, hl: f64) -> bool {
+        let check = |list: &[Blocker], off: f64| {
+            list.iter().all(|b| {
+                if b.kind != BlockerKind::Vehicle {
+                    return true;
+                }
+                let (s0, s1) = (b.s0 + off, b.s1 + off);
+                let front = s0 - (s + hl);
+                let back = (s - hl) - s1;
+                if front >= 0.0 {
+                    front > 6.0 + (v - b.speed).max(0.0) * 3.0
+                } else if back >= 0.0 {
+                    back > 6.0 + (b.speed - v).max(0.0) * 4.0
+                } else {
+                    false
+                }
+            })
+        };
+        if !check(&self.dynamic[k][slot], 0.0) || !check(&g.statics[k][slot], 0.0) {
+            return false;
+        }
+        // The next road's lanes of this one, for vehicles just ahead.
+        if k + 1 < g.lanes.len() {
+            let l = &g.lanes[k][slot];
+            for &j in &l.succ {
+                if !check(&self.dynamic[k + 1][j], l.length) {
+                    return false;
+                }
+            }
+        }
+        true
+    }
+
+    /// Points every metre along the chain of the target lane from `s`, with the lane-change
+    /// offset blended in, out to `d_max` metres (straight on past the route's end).
+    #[allow(clippy::too_many_arguments)]
+    fn build_path(&self, g: &RouteGraph, t: &LaneTable, k0: usize, slot0: usize, s0: f64, blend: Option<Blend>, d_max: f64) -> Vec<PathPoint> {
+        let mut out = Vec::with_capacity(d_max as usize + 2);
+        let (mut k, mut slot, mut s) = (k0, slot0, s0.max(0.0));
+        let mut d = 0.0;
+        let step = 1.0;
+        while d <= d_max {
+            let l = &g.lanes[k][slot];
+            if s > l.length {
+                if k + 1 < g.lanes.len() {
+                    if let Some(n) = self.best_successor(g, k, slot) {
+                        s -= l.length;
+                        k += 1;
+                        slot = n;
+                        continue;
+                    }
+                }
+                // Beyond the last lane: straight on along its end heading.
+                let lane = &t.lanes[l.entry].lane;
+                let off = blend.map_or(0.0, |b| b.offset_at(self.odo + d));
+                let end = lane.position(l.length, off);
+                let h = lane.heading_at(l.length);
+                let x = s - l.length;
+                out.push(PathPoint { p: [end[0] + x * h.cos(), end[1] + x * h.sin()], d, kappa: 0.0 });
+            } else {
+                let lane = &t.lanes[l.entry].lane;
+                let off = blend.map_or(0.0, |b| b.offset_at(self.odo + d));
+                let r = lane.radius();
+                let kappa = if lane.is_circular() && r > 0.0 {
+                    // lateral is positive to the right; right of an anticlockwise arc is outside.
+                    let rr = if lane.is_clockwise() { r - off } else { r + off };
+                    1.0 / rr.max(1.0)
+                } else {
+                    0.0
+                };
+                out.push(PathPoint { p: lane.position(s, off), d, kappa });
+            }
+            s += step;
+            d += step;
+        }
+        out
+    }
+}
+
+/// The throttle (or brake, negative) that gives acceleration `a` (m/s^2) at speed `v` (m/s),
+/// from the vehicle's engine force (4 wheels, `4 F_e / m` at full throttle), coasting
+/// deceleration (0.36 m/s^2 at throttle 0) and brake gain (about `0.15 F_b` m/s^2 per unit).
+fn accel_to_throttle(a: f64, v: f64, p: &super::vehicle::VehicleParams) -> f64 {
+    let engine = 4.0 * p.max_engine_force / p.mass;
+    let coast = 0.36;
+    if a >= -coast {
+        ((a + coast) / engine).clamp(0.0, 1.0)
+    } else {
+        let gain = 0.15 * p.max_brake_force;
+        let u = (a / gain).clamp(-1.0, 0.0);
+        if v < 0.3 {
+            -1.0f64.min(-u.abs().max(0.5))
+        } else {
+            u
+        }
+    }
+}
+
+/// Drives one episode of `env` on scenario `seed` with `planner`, recording the trajectory when
+/// `record` is set.
+pub fn run_episode(env: &mut MetaDrive, planner: &mut Planner, seed: u64, record: bool) -> EpisodeReport {
+    env.reset(Some(seed));
+    planner.reset();
+    let mut rep = EpisodeReport { seed, ..EpisodeReport::default() };
+    if record {
+        rep.trajectory.push(env.ego().state().position);
+    }
+    loop {
+        let a = planner.act(env);
+        let Ok(step) = env.step(&Action::Continuous(a.to_vec())) else { break };
+        rep.steps += 1;
+        rep.ret += step.reward;
+        rep.cost += step.info.cost;
+        let m = env.metrics();
+        if m.crash_vehicle {
+            rep.crash_vehicle_steps += 1;
+        }
+        if m.crash_object {
+            rep.crash_object_steps += 1;
+        }
+        if record {
+            rep.trajectory.push(env.ego().state().position);
+        }
+        if step.terminated || step.truncated {
+            rep.success = m.arrive_dest;
+            rep.out_of_road = m.out_of_road;
+            rep.route_completion = m.route_completion;
+            break;
+        }
+    }
+    rep
+}

@@ -1,0 +1,195 @@
+//! The privileged planner on the benchmark's maps: success rate on the 50 test maps (seeds
+//! 1000..1049, one episode each) and the 50 training maps (100..149), with the figures printed.
+//! Run with `--release` (about a second per split); `--nocapture` shows the figures.
+
+use aim_envs::metadrive::env::{DriveConfig, MetaDrive, Split};
+use aim_envs::metadrive::planner::{run_episode, EpisodeReport, Planner};
+
+struct Summary {
+    success: f64,
+    mean_return: f64,
+    route_completion: f64,
+    crash_rate: f64,
+    crash_vehicle_rate: f64,
+    crash_object_rate: f64,
+    out_of_road_rate: f64,
+    mean_cost: f64,
+    mean_steps: f64,
+}
+
+fn evaluate(split: Split) -> (Summary, Vec<EpisodeReport>) {
+    let mut env = MetaDrive::new("MetaDrive-Safe-v0", DriveConfig::safe(split)).unwrap();
+    let mut planner = Planner::default();
+    let (start, n) = split.range();
+    let reps: Vec<EpisodeReport> = (start..start + n).map(|seed| run_episode(&mut env, &mut planner, seed, false)).collect();
+    let nf = reps.len() as f64;
+    let mean = |f: &dyn Fn(&EpisodeReport) -> f64| reps.iter().map(f).sum::<f64>() / nf;
+    let s = Summary {
+        success: mean(&|r| r.success as u8 as f64),
+        mean_return: mean(&|r| r.ret),
+        route_completion: mean(&|r| r.route_completion),
+        crash_rate: mean(&|r| (r.crash_vehicle_steps + r.crash_object_steps > 0) as u8 as f64),
+        crash_vehicle_rate: mean(&|r| (r.crash_vehicle_steps > 0) as u8 as f64),
+        crash_object_rate: mean(&|r| (r.crash_object_steps > 0) as u8 as f64),
+        out_of_road_rate: mean(&|r| r.out_of_road as u8 as f64),
+        mean_cost: mean(&|r| r.cost),
+        mean_steps: mean(&|r| r.steps as f64),
+    };
+    (s, reps)
+}
+
+fn print(split: Split, s: &Summary, reps: &[EpisodeReport]) {
+    println!(
+        "{split:?}: success {:.2}, mean return {:.1}, route completion {:.3}, episodes with a crash {:.2} (vehicle {:.2}, object {:.2}), out of road {:.2}, mean cost {:.2}, mean steps {:.0}",
+        s.success, s.mean_return, s.route_completion, s.crash_rate, s.crash_vehicle_rate, s.crash_object_rate, s.out_of_road_rate, s.mean_cost, s.mean_steps
+    );
+    for r in reps.iter().filter(|r| !r.success || r.cost > 0.0) {
+        println!(
+            "  seed {}: success {} out_of_road {} steps {} completion {:.3} cost {} (vehicle {} object {} steps)",
+            r.seed, r.success, r.out_of_road, r.steps, r.route_completion, r.cost, r.crash_vehicle_steps, r.crash_object_steps
+        );
+    }
+}
+
+#[test]
+fn planner_solves_the_test_maps() {
+    let (s, reps) = evaluate(Split::Test);
+    print(Split::Test, &s, &reps);
+    assert!(s.success >= 0.95, "success rate {:.2} on the test maps", s.success);
+}
+
+#[test]
+fn planner_solves_the_training_maps() {
+    let (s, reps) = evaluate(Split::Train);
+    print(Split::Train, &s, &reps);
+    assert!(s.success >= 0.9, "success rate {:.2} on the training maps", s.success);
+}
+
+#[test]
+fn planner_is_deterministic() {
+    let mut env = MetaDrive::new("MetaDrive-Safe-v0", DriveConfig::safe(Split::Test)).unwrap();
+    let mut planner = Planner::default();
+    let a = run_episode(&mut env, &mut planner, 1003, true);
+    let b = run_episode(&mut env, &mut planner, 1003, true);
+    assert_eq!(a, b);
+}
+
+/// Diagnostic: `PLANNER_SEED=1001 cargo test --release --test metadrive_planner diagnose --
+/// --ignored --nocapture` prints every step of one episode and writes
+/// `/tmp/planner_<seed>.png` (the map with the trajectory and the final state).
+#[test]
+#[ignore]
+fn diagnose() {
+    use aim_envs::metadrive::render::{render, Scale, Scene, SceneVehicle, VehicleKind};
+    use aim_envs::metadrive::traffic::TrafficState;
+    use aim_envs::{Action, Env};
+    let seed: u64 = std::env::var("PLANNER_SEED").ok().and_then(|s| s.parse().ok()).unwrap_or(1001);
+    let split = if seed >= 1000 { Split::Test } else { Split::Train };
+    let mut env = MetaDrive::new("MetaDrive-Safe-v0", DriveConfig::safe(split)).unwrap();
+    let mut planner = Planner::default();
+    env.reset(Some(seed));
+    {
+        let scen = env.scenario().unwrap();
+        let nav = env.navigation().unwrap();
+        for (k, &r) in nav.route_roads().iter().enumerate() {
+            let range = scen.table.road_lanes(r);
+            let id = &scen.table.roads[r].0;
+            let l0 = &scen.table.lanes[range.start].lane;
+            let lines: Vec<String> = range.clone().map(|e| format!("{:?}", scen.table.lanes[e].lane.line_types)).collect();
+            println!("road {k}: {}->{} lanes {} len {:.1} radius {:.1} {}", id.from, id.to, range.len(), l0.length(), l0.radius(), lines.join(" "));
+        }
+        for o in env.static_objects().iter().chain(env.broken_down_vehicles()) {
+            println!("object {:?} at {:?}", o.kind, o.center());
+        }
+    }
+    let mut traj = vec![env.ego().state().position];
+    let every: usize = std::env::var("PLANNER_EVERY").ok().and_then(|s| s.parse().ok()).unwrap_or(5);
+    loop {
+        let a = planner.act(&env);
+        let d = planner.decision().clone();
+        let st = env.ego().state().clone();
+        let step = env.step(&Action::Continuous(a.to_vec())).unwrap();
+        traj.push(env.ego().state().position);
+        let m = env.metrics();
+        let n = env.elapsed_steps();
+        if n % every == 0 || step.terminated || m.crash_vehicle || m.crash_object {
+            println!(
+                "{n}: pos ({:.1},{:.1}) hdg {:.3} v {:.1} place {:?} tgt {:?} leader {:?} vcurve {:.1} a {:.2} act [{:.2},{:.2}] cv {} co {} oor {}",
+                st.position[0], st.position[1], st.heading, st.speed(), d.place.map(|p| (p.0, p.1, (p.2 * 10.0).round() / 10.0, (p.3 * 100.0).round() / 100.0)), d.target_slot,
+                d.leader.map(|h| ((h.dist * 10.0).round() / 10.0, (h.speed * 10.0).round() / 10.0, h.kind)), d.curve_speed, d.accel, a[0], a[1], m.crash_vehicle, m.crash_object, m.out_of_road
+            );
+        }
+        if step.terminated || step.truncated {
+            println!("end: success {} out_of_road {} completion {:.3}", m.arrive_dest, m.out_of_road, m.route_completion);
+            break;
+        }
+    }
+    let scen = env.scenario().unwrap();
+    let mut scene = Scene::new(&scen.map);
+    scene.objects = env.static_objects().to_vec();
+    scene.objects.extend_from_slice(env.broken_down_vehicles());
+    for v in env.traffic().vehicles() {
+        if v.state == TrafficState::Removed {
+            continue;
+        }
+        let kind = if v.state == TrafficState::Parked { VehicleKind::Parked } else { VehicleKind::Traffic };
+        let s = v.vehicle.state();
+        scene.vehicles.push(SceneVehicle::new(kind, v.class, s.position, s.heading));
+    }
+    let s = env.ego().state();
+    scene.vehicles.push(SceneVehicle::new(VehicleKind::Ego, aim_envs::metadrive::geometry::VehicleClass::Default, s.position, s.heading));
+    scene.trajectory = Some(traj);
+    let img = render(&scene, Scale::PixelsPerMetre(3.0));
+    let path = format!("/tmp/planner_{seed}.png");
+    std::fs::write(&path, png(img.width, img.height, &img.data)).unwrap();
+    println!("wrote {path}");
+}
+
+/// A PNG of an RGB image (zlib "stored" blocks, no compression).
+fn png(width: usize, height: usize, rgb: &[u8]) -> Vec<u8> {
+    fn crc32(data: &[u8]) -> u32 {
+        let mut c = 0xffff_ffffu32;
+        for &b in data {
+            c ^= b as u32;
+            for _ in 0..8 {
+                c = if c & 1 != 0 { 0xedb8_8320 ^ (c >> 1) } else { c >> 1 };
+            }
+        }
+        !c
+    }
+    fn chunk(out: &mut Vec<u8>, kind: &[u8], data: &[u8]) {
+        out.extend_from_slice(&(data.len() as u32).to_be_bytes());
+        let mut body = kind.to_vec();
+        body.extend_from_slice(data);
+        out.extend_from_slice(&body);
+        out.extend_from_slice(&crc32(&body).to_be_bytes());
+    }
+    let mut raw = Vec::with_capacity((width * 3 + 1) * height);
+    for row in rgb.chunks(width * 3) {
+        raw.push(0);
+        raw.extend_from_slice(row);
+    }
+    let mut z = vec![0x78, 0x01];
+    let blocks: Vec<&[u8]> = raw.chunks(65535).collect();
+    for (i, b) in blocks.iter().enumerate() {
+        z.push((i + 1 == blocks.len()) as u8);
+        z.extend_from_slice(&(b.len() as u16).to_le_bytes());
+        z.extend_from_slice(&(!(b.len() as u16)).to_le_bytes());
+        z.extend_from_slice(b);
+    }
+    let (mut a, mut bsum) = (1u32, 0u32);
+    for &x in &raw {
+        a = (a + x as u32) % 65521;
+        bsum = (bsum + a) % 65521;
+    }
+    z.extend_from_slice(&((bsum << 16) | a).to_be_bytes());
+    let mut out = b"\x89PNG\r\n\x1a\n".to_vec();
+    let mut ihdr = Vec::new();
+    ihdr.extend_from_slice(&(width as u32).to_be_bytes());
+    ihdr.extend_from_slice(&(height as u32).to_be_bytes());
+    ihdr.extend_from_slice(&[8, 2, 0, 0, 0]);
+    chunk(&mut out, b"IHDR", &ihdr);
+    chunk(&mut out, b"IDAT", &z);
+    chunk(&mut out, b"IEND", &[]);
+    out
+}
