@@ -91,3 +91,47 @@ fn check_maps_rejects_bad_input_naming_the_file() {
     assert_eq!(o.status.code(), Some(2));
     assert!(stdout(&o).is_empty(), "{}", stdout(&o));
 }
+
+#[test]
+fn expert_eval_on_the_driving_benchmark_reports_its_figures() {
+    let o = aim(&["expert", "eval", "--env", "MetaDrive-Safe-v0", "--split", "test", "--expert", "ppo", "--episodes", "3", "--json"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+    for key in ["success_rate", "mean_return", "route_completion", "crash_rate", "out_of_road_rate", "mean_cost", "episodes"] {
+        assert!(v.get(key).is_some_and(|x| x.is_number()), "missing {key}: {v}");
+    }
+    assert_eq!(v["episodes"], 3);
+    assert_eq!(v["expert"], "ppo");
+    // Text output names the figures too.
+    let o = aim(&["expert", "eval", "--env", "MetaDrive-Safe-v0", "--split", "test", "--expert", "ppo", "--episodes", "1"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(stdout(&o).contains("route completion") && stdout(&o).contains("seeds 1000..1000"), "{}", stdout(&o));
+}
+
+#[test]
+fn bad_driving_options_are_named() {
+    let o = aim(&["expert", "eval", "--env", "MetaDrive-Safe-v0", "--expert", "bfs", "--episodes", "1"]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(stderr(&o).contains("unknown expert `bfs`"), "{}", stderr(&o));
+    let o = aim(&["expert", "eval", "--env", "MetaDrive-Safe-v0", "--split", "validation", "--episodes", "1"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("validation"), "{}", stderr(&o));
+    let o = aim(&["expert", "eval", "--env", "MetaDrive-Safe-v0", "--scenarios", "/nonexistent/maps.json", "--episodes", "1"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("/nonexistent/maps.json"), "{}", stderr(&o));
+}
+
+#[test]
+fn render_draws_a_driving_scenario_and_an_episode() {
+    let dir = tempfile::tempdir().unwrap();
+    let png = dir.path().join("map.png");
+    let o = aim(&["render", "--env", "MetaDrive-Safe-v0", "--split", "test", "--seed", "1003", "--out", png.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let bytes = std::fs::read(&png).unwrap();
+    assert_eq!(&bytes[1..4], b"PNG");
+    let png = dir.path().join("episode.png");
+    let o = aim(&["render", "--env", "MetaDrive-Safe-v0", "--split", "test", "--seed", "1003", "--expert", "ppo", "--episode", "--out", png.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(stderr(&o).contains("steps, return"), "{}", stderr(&o));
+    assert!(png.exists());
+}

@@ -130,3 +130,99 @@ fn replayed_poses_give_the_recorded_rewards_and_flags() {
     assert!(n > 1900, "the recordings hold 1969 steps");
     assert_eq!((reward_bad, flag_bad, rc_bad, state_bad), (0, 0, 0, 0));
 }
+
+/// Runs MetaDrive's PPO expert (deterministic) for one episode on scenario `seed`; returns the
+/// last metrics and every observation.
+fn ppo_episode(e: &mut MetaDrive, seed: u64) -> (aim_envs::metadrive::env::DriveMetrics, Vec<Vec<f32>>) {
+    use aim_envs::metadrive::ppo_expert::PpoExpert;
+    use aim_envs::Action;
+    let ppo = PpoExpert::new();
+    let (obs, _) = e.reset(Some(seed));
+    let mut seen = vec![vec(&obs)];
+    loop {
+        let a = ppo.act_deterministic(&e.expert_observation());
+        let st = e.step(&Action::Continuous(a.to_vec())).unwrap();
+        seen.push(vec(&st.obs));
+        if st.done() {
+            return (e.metrics().clone(), seen);
+        }
+    }
+}
+
+/// The fidelity probe of the issue: in the real simulator, on the 50 test maps, MetaDrive's PPO
+/// expert (deterministic) reaches success 0.60, route completion 0.76 and out-of-road rate 0.24;
+/// ours must be within 0.10 of each.
+#[test]
+fn ppo_expert_drives_like_in_the_real_simulator() {
+    let mut e = env(false);
+    let (mut success, mut rc, mut oor, mut cost) = (0.0, 0.0, 0.0, 0.0);
+    for seed in 1000..1050 {
+        let (m, _) = ppo_episode(&mut e, seed);
+        success += m.arrive_dest as u8 as f64 / 50.0;
+        rc += m.route_completion / 50.0;
+        oor += m.out_of_road as u8 as f64 / 50.0;
+        cost += m.episode_cost / 50.0;
+    }
+    eprintln!("PPO expert on the native test split: success {success:.2}, route completion {rc:.3}, out of road {oor:.2}, cost {cost:.1}");
+    assert!((success - 0.60).abs() <= 0.10, "success {success}");
+    assert!((rc - 0.76).abs() <= 0.10, "route completion {rc}");
+    assert!((oor - 0.24).abs() <= 0.10, "out of road {oor}");
+}
+
+#[test]
+fn the_same_seed_gives_the_same_episode() {
+    let mut a = env(false);
+    let mut b = env(false);
+    let (ma, oa) = ppo_episode(&mut a, 1003);
+    let (mb, ob) = ppo_episode(&mut b, 1003);
+    assert_eq!(ma, mb);
+    assert_eq!(oa, ob);
+    // And again on the same environment after another scenario.
+    ppo_episode(&mut a, 1010);
+    assert_eq!(ppo_episode(&mut a, 1003).1, oa);
+}
+
+#[test]
+fn seeds_select_scenarios_of_the_split() {
+    let mut e = env(false);
+    for (seed, scenario) in [(1003, 1003), (1049, 1049), (3, 1003), (1050, 1000), (999, 1049)] {
+        e.reset(Some(seed));
+        assert_eq!(e.metrics().scenario, scenario, "seed {seed}");
+    }
+    for _ in 0..20 {
+        e.reset(None);
+        assert!((1000..1050).contains(&e.metrics().scenario));
+    }
+    let mut train = MetaDrive::new("MetaDrive-Safe-v0", DriveConfig::safe(Split::Train)).unwrap();
+    train.reset(Some(7));
+    assert_eq!(train.metrics().scenario, 107);
+}
+
+#[test]
+fn actions_are_clipped_and_bad_actions_are_errors() {
+    use aim_envs::Action;
+    let mut e = env(false);
+    e.reset(Some(1000));
+    assert!(e.step(&Action::Discrete(1)).is_err());
+    assert!(e.step(&Action::Continuous(vec![0.0])).is_err());
+    // NaN is 0 and out-of-range values are clipped, as MetaDrive does.
+    let mut a = env(false);
+    let mut b = env(false);
+    a.reset(Some(1000));
+    b.reset(Some(1000));
+    let sa = a.step(&Action::Continuous(vec![f32::NAN, 5.0])).unwrap();
+    let sb = b.step(&Action::Continuous(vec![0.0, 1.0])).unwrap();
+    assert_eq!(sa.obs, sb.obs);
+    assert_eq!(vec(&sa.obs)[5..7], [0.5, 1.0]);
+}
+
+#[test]
+fn the_toy_scenario_has_cones_a_roadblock_and_no_traffic() {
+    let mut e = aim_envs::registry::make_metadrive("MetaDrive-Toy-v0", &Default::default()).unwrap();
+    let (obs, _) = e.reset(Some(0));
+    assert_eq!(vec(&obs).len(), 259);
+    assert_eq!(e.traffic().vehicles().len(), 0);
+    let kinds: Vec<_> = e.static_objects().iter().map(|o| o.kind).collect();
+    assert_eq!(kinds.iter().filter(|k| matches!(k, aim_envs::metadrive::geometry::ObstacleKind::TrafficCone)).count(), 10);
+    assert_eq!(kinds.iter().filter(|k| matches!(k, aim_envs::metadrive::geometry::ObstacleKind::TrafficBarrier)).count(), 1);
+}

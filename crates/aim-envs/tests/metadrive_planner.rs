@@ -119,6 +119,33 @@ fn diagnose() {
                 d.leader.map(|h| ((h.dist * 10.0).round() / 10.0, (h.speed * 10.0).round() / 10.0, h.kind)), d.curve_speed, d.accel, a[0], a[1], m.crash_vehicle, m.crash_object, m.out_of_road
             );
         }
+        if m.out_of_road {
+            let scen = env.scenario().unwrap();
+            let nav = env.navigation().unwrap();
+            println!("out of road: on_lane {} current lane {:?}", nav.on_lane, scen.table.lanes[nav.current_lane].index);
+            let corners = env.ego_box().corners().map(<[f64; 2]>::from);
+            for e in &scen.table.lanes {
+                let [lt, rt] = e.lane.line_types;
+                if !(lt.is_prohibited() || rt.is_prohibited()) || !e.in_bounds(env.ego().state().position, 3.0) {
+                    continue;
+                }
+                let l = e.lane.length();
+                let cs: Vec<(f64, f64)> = corners.iter().map(|c| e.lane.local_coordinates(*c)).collect();
+                let smin = cs.iter().map(|c| c.0).fold(f64::INFINITY, f64::min);
+                let smax = cs.iter().map(|c| c.0).fold(f64::NEG_INFINITY, f64::max);
+                let latmin = cs.iter().map(|c| c.1).fold(f64::INFINITY, f64::min);
+                let latmax = cs.iter().map(|c| c.1).fold(f64::NEG_INFINITY, f64::max);
+                if smax < 0.0 || smin > l || (smax - smin) > l + 10.0 {
+                    continue;
+                }
+                let half = e.lane.width_at(((smin + smax) / 2.0).clamp(0.0, l)) / 2.0;
+                let left = lt.is_prohibited() && latmin < -half && latmax > -half;
+                let right = rt.is_prohibited() && latmin < half && latmax > half;
+                if left || right {
+                    println!("  touches {:?} ({:?}, len {:.1}, width {:.2}, kind {:?}) left {left} right {right}: s {smin:.1}..{smax:.1} lat {latmin:.2}..{latmax:.2}", e.index, e.lane.line_types, l, e.lane.width, e.lane.kind());
+                }
+            }
+        }
         if step.terminated || step.truncated {
             println!("end: success {} out_of_road {} completion {:.3}", m.arrive_dest, m.out_of_road, m.route_completion);
             break;

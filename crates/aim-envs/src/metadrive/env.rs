@@ -334,7 +334,7 @@ impl MetaDrive {
 
     fn scenario_for(&self, seed: u64) -> u64 {
         let (start, n) = (self.cfg.start_seed, self.cfg.num_scenarios);
-        start + (seed.wrapping_sub(start) % n + n) % n
+        start + (seed as i128 - start as i128).rem_euclid(n as i128) as u64
     }
 
     /// Starts an episode on scenario `seed` exactly (no wrapping); an error if it cannot be built.

@@ -70,12 +70,12 @@ pub struct PlannerConfig {
     pub change_time: f64,
     /// Shortest lane-change blend (m).
     pub min_change_length: f64,
-    /// Pure-pursuit look-ahead: `lookahead_base + lookahead_gain * speed` (m, s).
-    pub lookahead_base: f64,
-    /// See `lookahead_base`.
-    pub lookahead_gain: f64,
     /// Pose prediction time compensating the steering lag (s).
     pub lag_compensation: f64,
+    /// Natural frequency of the lateral tracking loop (rad/s).
+    pub steer_bandwidth: f64,
+    /// Damping ratio of the lateral tracking loop.
+    pub steer_damping: f64,
 }
 
 impl Default for PlannerConfig {
@@ -94,9 +94,9 @@ impl Default for PlannerConfig {
             change_hysteresis: 10.0,
             change_time: 3.0,
             min_change_length: 14.0,
-            lookahead_base: 3.0,
-            lookahead_gain: 0.7,
-            lag_compensation: 0.25,
+            lag_compensation: 0.3,
+            steer_bandwidth: 1.0,
+            steer_damping: 0.9,
         }
     }
 }
@@ -314,6 +314,10 @@ struct PathPoint {
     d: f64,
     /// Curvature magnitude of the lane there (1/m).
     kappa: f64,
+    /// Heading of the path there (rad), from the neighbouring points.
+    heading: f64,
+    /// Signed curvature of the path there (1/m, positive turning left), from the points.
+    curvature: f64,
 }
 
 /// What the planner decided at the last step (for diagnostics).
@@ -513,29 +517,9 @@ impl Planner {
         let d_max = (v * v / (2.0 * self.cfg.comfort_decel) + 40.0).max(60.0);
         let path = self.build_path(g, t, place.k, target, s_t, blend, d_max);
 
-        // Steering: pure pursuit from the predicted pose.
-        let tp = self.cfg.lag_compensation;
-        let psi = st.heading + st.yaw_rate * tp;
-        let mid = st.heading + st.yaw_rate * tp / 2.0;
-        let pos = [st.position[0] + v * tp * mid.cos(), st.position[1] + v * tp * mid.sin()];
-        let lr = params.rear_axle;
-        let rear = [pos[0] - lr * psi.cos(), pos[1] - lr * psi.sin()];
-        let ld = self.cfg.lookahead_base + self.cfg.lookahead_gain * v;
-        let wheelbase = params.wheelbase();
-        let mut steer = 0.0;
-        if let Some(tg) = path.iter().find(|p| {
-            let dx = p.p[0] - rear[0];
-            let dy = p.p[1] - rear[1];
-            dx.hypot(dy) >= ld + lr && dx * psi.cos() + dy * psi.sin() > 0.0
-        }) {
-            let dx = tg.p[0] - rear[0];
-            let dy = tg.p[1] - rear[1];
-            let dist = dx.hypot(dy);
-            let alpha = dy.atan2(dx) - psi;
-            let kappa = 2.0 * alpha.sin() / dist;
-            let delta = (kappa * wheelbase).atan();
-            steer = (delta / params.max_steer).clamp(-1.0, 1.0);
-        }
+        // Steering: curvature feedforward plus heading and lateral feedback, from the pose
+        // predicted `lag_compensation` seconds ahead (the yaw rate lags the wheel angle).
+        let steer = self.steer(&path, &st, &params);
 
         // Speed: curvature limit along the path.
         let reaction = v * 0.3;
@@ -854,7 +838,7 @@ impl Planner {
                 let end = lane.position(l.length, off);
                 let h = lane.heading_at(l.length);
                 let x = s - l.length;
-                out.push(PathPoint { p: [end[0] + x * h.cos(), end[1] + x * h.sin()], d, kappa: 0.0 });
+                out.push(PathPoint { p: [end[0] + x * h.cos(), end[1] + x * h.sin()], d, kappa: 0.0, heading: 0.0, curvature: 0.0 });
             } else {
                 let lane = &t.lanes[l.entry].lane;
                 let off = blend.map_or(0.0, |b| b.offset_at(self.odo + d));
@@ -866,13 +850,80 @@ impl Planner {
                 } else {
                     0.0
                 };
-                out.push(PathPoint { p: lane.position(s, off), d, kappa });
+                out.push(PathPoint { p: lane.position(s, off), d, kappa, heading: 0.0, curvature: 0.0 });
             }
             s += step;
             d += step;
         }
+        // Headings by central differences, curvature from heading changes.
+        let n = out.len();
+        for i in 0..n {
+            let a = out[i.saturating_sub(1)].p;
+            let b = out[(i + 1).min(n - 1)].p;
+            out[i].heading = (b[1] - a[1]).atan2(b[0] - a[0]);
+        }
+        for i in 0..n {
+            let (a, b) = (out[i.saturating_sub(1)], out[(i + 1).min(n - 1)]);
+            let dd = b.d - a.d;
+            out[i].curvature = if dd > 0.0 { wrap(b.heading - a.heading) / dd } else { 0.0 };
+        }
         out
     }
+
+    /// The steering action for `path` (see [`Planner::act`]).
+    fn steer(&self, path: &[PathPoint], st: &super::vehicle::VehicleState, params: &super::vehicle::VehicleParams) -> f64 {
+        if path.len() < 2 {
+            return 0.0;
+        }
+        let v = st.speed();
+        let tp = self.cfg.lag_compensation;
+        let psi = st.heading + st.yaw_rate * tp;
+        let mid = st.heading + st.yaw_rate * tp / 2.0;
+        let pos = [st.position[0] + v * tp * mid.cos(), st.position[1] + v * tp * mid.sin()];
+        // Nearest path point to the predicted position (the path is sampled every metre).
+        let (mut i, mut best) = (0, f64::INFINITY);
+        for (j, p) in path.iter().enumerate() {
+            let d = (p.p[0] - pos[0]).hypot(p.p[1] - pos[1]);
+            if d < best {
+                best = d;
+                i = j;
+            } else if d > best + 5.0 {
+                break;
+            }
+        }
+        let p = path[i];
+        // Refine along the local tangent.
+        let (c, sn) = (p.heading.cos(), p.heading.sin());
+        let dx = pos[0] - p.p[0];
+        let dy = pos[1] - p.p[1];
+        let along = dx * c + dy * sn;
+        let left = -dx * sn + dy * c;
+        let heading_ref = p.heading + p.curvature * along;
+        let he = wrap(psi - heading_ref);
+        // Feedforward curvature: averaged over the next couple of metres.
+        let j1 = (i + 2).min(path.len() - 1);
+        let kff = path[i..=j1].iter().map(|q| q.curvature).sum::<f64>() / (j1 - i + 1) as f64;
+        let l = params.wheelbase();
+        let vv = v.max(3.0);
+        let wn = self.cfg.steer_bandwidth;
+        let zeta = self.cfg.steer_damping;
+        let k_h = 2.0 * zeta * wn * l / vv;
+        let k_e = wn * wn * l / (vv * vv);
+        let delta = (l * kff).atan() - k_h * he - (k_e * left).clamp(-0.5, 0.5);
+        (delta / params.max_steer).clamp(-1.0, 1.0)
+    }
+}
+
+/// An angle wrapped to (-pi, pi].
+fn wrap(a: f64) -> f64 {
+    let two_pi = 2.0 * std::f64::consts::PI;
+    let mut x = a % two_pi;
+    if x > std::f64::consts::PI {
+        x -= two_pi;
+    } else if x <= -std::f64::consts::PI {
+        x += two_pi;
+    }
+    x
 }
 
 /// The throttle (or brake, negative) that gives acceleration `a` (m/s^2) at speed `v` (m/s),
