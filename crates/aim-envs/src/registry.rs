@@ -46,7 +46,7 @@ pub enum ActionSet {
 }
 
 /// Options of [`make_with`].
-#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct MakeOptions {
     /// MiniGrid: which actions.
     pub actions: ActionSet,
@@ -62,11 +62,17 @@ pub struct MakeOptions {
     /// MetaDrive: the 275-float observation with the 4 nearest vehicles instead of 259 floats.
     #[serde(default)]
     pub with_others: bool,
+    /// MetaDrive: scenario seeds `first..=last` instead of the split's.
+    #[serde(default)]
+    pub scenario_seeds: Option<(u64, u64)>,
+    /// MetaDrive: traffic density instead of the default (0.05, see `DriveConfig::safe`).
+    #[serde(default)]
+    pub traffic_density: Option<f64>,
 }
 
 impl Default for MakeOptions {
     fn default() -> Self {
-        Self { actions: ActionSet::Full, frame_stack: 1, split: None, scenarios: None, with_others: false }
+        Self { actions: ActionSet::Full, frame_stack: 1, split: None, scenarios: None, with_others: false, scenario_seeds: None, traffic_density: None }
     }
 }
 
@@ -115,6 +121,19 @@ pub fn make_metadrive(id: &str, options: &MakeOptions) -> Result<MetaDrive, EnvE
     }
     if options.with_others {
         cfg.obs = ObsLayout::WithOthers275;
+    }
+    if let Some((first, last)) = options.scenario_seeds {
+        if id == "MetaDrive-Toy-v0" {
+            return Err(bad("the toy scenario has one map: no scenario seeds".into()));
+        }
+        if last < first {
+            return Err(bad(format!("scenario seeds {first}-{last}: the last seed is below the first")));
+        }
+        cfg.start_seed = first;
+        cfg.num_scenarios = last - first + 1;
+    }
+    if let Some(d) = options.traffic_density {
+        cfg.traffic_density = d;
     }
     MetaDrive::new(id, cfg)
 }

@@ -36,6 +36,12 @@ pub struct EvalArgs {
     /// MetaDrive: a scenario file in the fixture format (MetaDrive's exact scenarios).
     #[arg(long)]
     scenarios: Option<String>,
+    /// MetaDrive: scenario seeds FIRST-LAST instead of the split's (e.g. 0-999).
+    #[arg(long, value_parser = parse_seed_range)]
+    scenario_seeds: Option<(u64, u64)>,
+    /// MetaDrive: traffic density (vehicles per 10 m of lane; default 0.05, the recorded one).
+    #[arg(long)]
+    traffic_density: Option<f64>,
     /// Print one JSON object instead of text.
     #[arg(long)]
     json: bool,
@@ -123,13 +129,31 @@ pub fn evaluate_expert(env_id: &str, options: &MakeOptions, expert: Option<&str>
     })
 }
 
+/// Parses `FIRST-LAST` (inclusive, FIRST <= LAST).
+pub fn parse_seed_range(s: &str) -> Result<(u64, u64), String> {
+    let (a, b) = s.split_once('-').ok_or_else(|| format!("`{s}`: expected FIRST-LAST, e.g. 100-149"))?;
+    let a: u64 = a.trim().parse().map_err(|_| format!("`{s}`: `{a}` is not a seed"))?;
+    let b: u64 = b.trim().parse().map_err(|_| format!("`{s}`: `{b}` is not a seed"))?;
+    if b < a {
+        return Err(format!("`{s}`: the last seed is below the first"));
+    }
+    Ok((a, b))
+}
+
 pub fn run(cmd: Command) -> anyhow::Result<ExitCode> {
     let Command::Eval(args) = cmd;
-    let options = MakeOptions { split: args.split, scenarios: args.scenarios.clone(), ..MakeOptions::default() };
+    let options = MakeOptions {
+        split: args.split,
+        scenarios: args.scenarios.clone(),
+        scenario_seeds: args.scenario_seeds,
+        traffic_density: args.traffic_density,
+        ..MakeOptions::default()
+    };
     // A MetaDrive split runs its own scenarios in order unless a seed is given.
-    let seed = args.seed.unwrap_or_else(|| match (aim_envs::registry::METADRIVE_IDS.contains(&args.env.as_str()), args.split) {
-        (true, Some(split)) => split.range().0,
-        (true, None) => Split::Train.range().0,
+    let seed = args.seed.unwrap_or_else(|| match (aim_envs::registry::METADRIVE_IDS.contains(&args.env.as_str()), args.split, args.scenario_seeds) {
+        (true, _, Some((first, _))) => first,
+        (true, Some(split), None) => split.range().0,
+        (true, None, None) => Split::Train.range().0,
         _ => 0,
     });
     let report = evaluate_expert(&args.env, &options, args.expert.as_deref(), args.episodes, seed)?;

@@ -127,6 +127,11 @@ pub struct DriveConfig {
 
 impl DriveConfig {
     /// The AIM experiments' `SafeMetaDriveEnv` on a split.
+    ///
+    /// Traffic density: the spec and the AIM configuration say 0.06, but the recorded scenarios
+    /// (`fixtures/metadrive/safe_maps_*.json`, dumped from the real simulator) hold exactly the
+    /// traffic that density 0.05 (`SafeMetaDriveEnv`'s own default) produces, on all 100 seeds,
+    /// and 0.06 does not; we follow the recordings ([`RECORDED_DENSITY`]).
     pub fn safe(split: Split) -> DriveConfig {
         let (start_seed, num_scenarios) = split.range();
         DriveConfig {
