@@ -220,3 +220,27 @@ fn png(width: usize, height: usize, rgb: &[u8]) -> Vec<u8> {
     chunk(&mut out, b"IEND", &[]);
     out
 }
+
+/// Tuning sweep: `cargo test --release --test metadrive_planner sweep -- --ignored --nocapture`.
+#[test]
+#[ignore]
+fn sweep() {
+    use aim_envs::metadrive::planner::PlannerConfig;
+    for lag in [0.0, 0.1, 0.2] {
+        for bw in [0.8, 1.2, 1.8] {
+            let cfg = PlannerConfig { lag_compensation: lag, steer_bandwidth: bw, ..PlannerConfig::default() };
+            let mut line = format!("lag {lag} bw {bw}:");
+            for split in [Split::Test, Split::Train] {
+                let mut env = MetaDrive::new("MetaDrive-Safe-v0", DriveConfig::safe(split)).unwrap();
+                let mut planner = Planner::new(cfg.clone());
+                let (start, n) = split.range();
+                let reps: Vec<EpisodeReport> = (start..start + n).map(|seed| run_episode(&mut env, &mut planner, seed, false)).collect();
+                let succ = reps.iter().filter(|r| r.success).count();
+                let oor = reps.iter().filter(|r| r.out_of_road).count();
+                let crash = reps.iter().filter(|r| r.cost > 0.0 && !r.out_of_road).count();
+                line += &format!(" {split:?} success {succ}/{n} oor {oor} crash-only {crash};");
+            }
+            println!("{line}");
+        }
+    }
+}

@@ -94,8 +94,8 @@ impl Default for PlannerConfig {
             change_hysteresis: 10.0,
             change_time: 3.0,
             min_change_length: 14.0,
-            lag_compensation: 0.3,
-            steer_bandwidth: 1.0,
+            lag_compensation: 0.1,
+            steer_bandwidth: 1.5,
             steer_damping: 0.9,
         }
     }
