@@ -45,8 +45,8 @@ fn print(split: Split, s: &Summary, reps: &[EpisodeReport]) {
     );
     for r in reps.iter().filter(|r| !r.success || r.cost > 0.0) {
         println!(
-            "  seed {}: success {} out_of_road {} steps {} completion {:.3} cost {} (vehicle {} object {} steps)",
-            r.seed, r.success, r.out_of_road, r.steps, r.route_completion, r.cost, r.crash_vehicle_steps, r.crash_object_steps
+            "  seed {}: success {} route cut {} out_of_road {} steps {} completion {:.3} cost {} (vehicle {} object {} steps)",
+            r.seed, r.success, r.route_cut, r.out_of_road, r.steps, r.route_completion, r.cost, r.crash_vehicle_steps, r.crash_object_steps
         );
     }
 }
@@ -112,7 +112,16 @@ fn diagnose() {
         traj.push(env.ego().state().position);
         let m = env.metrics();
         let n = env.elapsed_steps();
+        let show_vehicles = std::env::var("PLANNER_VEHICLES").is_ok();
         if n % every == 0 || step.terminated || m.crash_vehicle || m.crash_object {
+            if show_vehicles {
+                for v in env.traffic().vehicles() {
+                    let p = v.vehicle.state().position;
+                    if (p[0] - st.position[0]).hypot(p[1] - st.position[1]) < 30.0 {
+                        println!("    vehicle {:?} at ({:.1},{:.1}) hdg {:.2} v {:.1} lane {:?}", v.state, p[0], p[1], v.vehicle.state().heading, v.vehicle.state().speed(), v.lane(env.traffic().graph()));
+                    }
+                }
+            }
             println!(
                 "{n}: pos ({:.1},{:.1}) hdg {:.3} v {:.1} place {:?} tgt {:?} leader {:?} vcurve {:.1} a {:.2} act [{:.2},{:.2}] cv {} co {} oor {}",
                 st.position[0], st.position[1], st.heading, st.speed(), d.place.map(|p| (p.0, p.1, (p.2 * 10.0).round() / 10.0, (p.3 * 100.0).round() / 100.0)), d.target_slot,
@@ -123,26 +132,10 @@ fn diagnose() {
             let scen = env.scenario().unwrap();
             let nav = env.navigation().unwrap();
             println!("out of road: on_lane {} current lane {:?}", nav.on_lane, scen.table.lanes[nav.current_lane].index);
-            let corners = env.ego_box().corners().map(<[f64; 2]>::from);
-            for e in &scen.table.lanes {
-                let [lt, rt] = e.lane.line_types;
-                if !(lt.is_prohibited() || rt.is_prohibited()) || !e.in_bounds(env.ego().state().position, 3.0) {
-                    continue;
-                }
-                let l = e.lane.length();
-                let cs: Vec<(f64, f64)> = corners.iter().map(|c| e.lane.local_coordinates(*c)).collect();
-                let smin = cs.iter().map(|c| c.0).fold(f64::INFINITY, f64::min);
-                let smax = cs.iter().map(|c| c.0).fold(f64::NEG_INFINITY, f64::max);
-                let latmin = cs.iter().map(|c| c.1).fold(f64::INFINITY, f64::min);
-                let latmax = cs.iter().map(|c| c.1).fold(f64::NEG_INFINITY, f64::max);
-                if smax < 0.0 || smin > l || (smax - smin) > l + 10.0 {
-                    continue;
-                }
-                let half = e.lane.width_at(((smin + smax) / 2.0).clamp(0.0, l)) / 2.0;
-                let left = lt.is_prohibited() && latmin < -half && latmax > -half;
-                let right = rt.is_prohibited() && latmin < half && latmax > half;
-                if left || right {
-                    println!("  touches {:?} ({:?}, len {:.1}, width {:.2}, kind {:?}) left {left} right {right}: s {smin:.1}..{smax:.1} lat {latmin:.2}..{latmax:.2}", e.index, e.lane.line_types, l, e.lane.width, e.lane.kind());
+            let ego = env.ego_box();
+            for seg in &scen.table.lines {
+                if seg.overlaps_box(&ego) {
+                    println!("  touches the line body at ({:.1},{:.1}) heading {:.3} length {:.1}", seg.center.x, seg.center.y, seg.heading, seg.length);
                 }
             }
         }

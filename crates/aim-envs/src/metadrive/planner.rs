@@ -93,7 +93,7 @@ impl Default for PlannerConfig {
             time_headway: 1.2,
             change_hysteresis: 10.0,
             change_time: 3.0,
-            min_change_length: 14.0,
+            min_change_length: 8.0,
             lag_compensation: 0.1,
             steer_bandwidth: 1.5,
             steer_damping: 0.9,
@@ -110,6 +110,12 @@ pub enum BlockerKind {
     Vehicle,
     /// The lane ends without continuing into the next route road.
     LaneEnd,
+    /// A continuous or side line of another lane crosses this one (touching it ends the
+    /// episode as out of road).
+    Line,
+    /// Such a line crosses every lane of the road: the route is cut there, nothing can avoid it
+    /// (the planner drives on rather than wait forever).
+    LineCut,
 }
 
 /// An obstacle's extent along one lane: it would touch a car centred on the lane (plus margin)
@@ -123,6 +129,10 @@ struct Blocker {
     /// Its speed along the lane (m/s; 0 for static objects).
     speed: f64,
     kind: BlockerKind,
+    /// Its lateral extent relative to the lane centre (m, positive right), unpadded.
+    l0: f64,
+    /// See `l0`.
+    l1: f64,
 }
 
 /// The first blocker found along a chain of lanes.
@@ -213,6 +223,7 @@ impl RouteGraph {
         for o in broken {
             g.project(t, &o.shape, 0.0, BlockerKind::Vehicle, half_width + cfg.vehicle_margin, 0, &mut st);
         }
+        g.add_line_blockers(t, half_width, &mut st);
         for road in st.iter_mut() {
             for l in road.iter_mut() {
                 l.sort_by(|a, b| a.s0.total_cmp(&b.s0));
@@ -220,6 +231,89 @@ impl RouteGraph {
         }
         g.statics = st;
         g
+    }
+
+    /// Marks where a car centred on a route lane (footprint grown by `LINE_MARGIN` on each side)
+    /// would touch a continuous or side line: lines of other lanes that cross the route's lanes
+    /// (MetaDrive's out-ramps off roads not heading along +x have such a deceleration lane, built
+    /// along +x by upstream's `create_extension`, whose continuous line runs across the road).
+    /// Where no path across the road's parallel lanes avoids the lines (a flood fill over lane
+    /// centres and the half-way positions between neighbours that may be crossed), the road is
+    /// cut and its line blockers are [`BlockerKind::LineCut`].
+    fn add_line_blockers(&self, t: &LaneTable, half_width: f64, out: &mut [Vec<Vec<Blocker>>]) {
+        const LINE_MARGIN: f64 = 0.2;
+        const STEP: f64 = 0.5;
+        let length = 4.515 + 2.0 * LINE_MARGIN;
+        let width = 2.0 * (half_width + LINE_MARGIN);
+        for (k, road) in self.lanes.iter().enumerate() {
+            let lane0 = &t.lanes[road[0].entry].lane;
+            let len0 = road[0].length;
+            let w = lane0.width;
+            // Slots parallel to lane 0 (lateral offset slot * width at both ends).
+            let parallel: Vec<bool> = road
+                .iter()
+                .enumerate()
+                .map(|(i, l)| {
+                    let lane = &t.lanes[l.entry].lane;
+                    let a = lane0.local_coordinates(lane.start());
+                    let b = lane0.local_coordinates(lane.end());
+                    (a.1 - i as f64 * w).abs() < 0.3 && (b.1 - i as f64 * w).abs() < 0.3 && (l.length - len0).abs() < 0.05 * len0 + 1.0
+                })
+                .collect();
+            let n_bins = (len0 / STEP).ceil() as usize + 1;
+            // Free cells: lateral position j / 2 lane widths from lane 0, along lane 0.
+            let n_lat = 2 * road.len() - 1;
+            let mut free = vec![vec![true; n_bins]; n_lat];
+            let mut any_blocked = false;
+            for (j, col) in free.iter_mut().enumerate() {
+                let (a, b) = (j / 2, j.div_ceil(2));
+                if !parallel[a] || !parallel[b] || (a != b && !road[a].right_ok) {
+                    col.iter_mut().for_each(|c| *c = false);
+                    continue;
+                }
+                for (i, cell) in col.iter_mut().enumerate() {
+                    let s = (i as f64 * STEP).min(len0);
+                    let c = lane0.position(s, j as f64 * w / 2.0);
+                    let bx = super::geometry::OrientedBox::new(Vec2::from(c), lane0.heading_at(s), length, width);
+                    if t.touches_prohibited_line(&bx) {
+                        *cell = false;
+                        any_blocked = true;
+                    }
+                }
+            }
+            // Per-slot blockers from the lane-centre cells (the slot's own lane, if not parallel).
+            let mut spans_of = |slot: usize| -> Vec<(f64, f64)> {
+                let l = &road[slot];
+                let lane = &t.lanes[l.entry].lane;
+                let mut spans: Vec<(f64, f64)> = Vec::new();
+                let n = (l.length / STEP).ceil() as usize;
+                for i in 0..=n {
+                    let s = (i as f64 * STEP).min(l.length);
+                    let blocked = if parallel[slot] {
+                        !free[2 * slot][i.min(n_bins - 1)]
+                    } else {
+                        let c = lane.position(s, 0.0);
+                        let bx = super::geometry::OrientedBox::new(Vec2::from(c), lane.heading_at(s), length, width);
+                        t.touches_prohibited_line(&bx)
+                    };
+                    if blocked {
+                        match spans.last_mut() {
+                            Some(last) if s - last.1 <= STEP + 1e-9 => last.1 = s,
+                            _ => spans.push((s, s)),
+                        }
+                    }
+                }
+                spans
+            };
+            let per_slot: Vec<Vec<(f64, f64)>> = (0..road.len()).map(&mut spans_of).collect();
+            let cut = any_blocked && !crosses(&free);
+            for (slot, spans) in per_slot.iter().enumerate() {
+                for &(s0, s1) in spans {
+                    let kind = if cut { BlockerKind::LineCut } else { BlockerKind::Line };
+                    out[k][slot].push(Blocker { s0: s0 - 0.5 * length, s1: s1 + 0.5 * length, speed: 0.0, kind, l0: -0.5 * width, l1: 0.5 * width });
+                }
+            }
+        }
     }
 
     /// Adds the blocker intervals of `shape` (moving at `velocity_along` along each lane, see
@@ -234,8 +328,8 @@ impl RouteGraph {
                 if !e.in_bounds(c, rad) {
                     continue;
                 }
-                if let Some((s0, s1)) = project_shape(&e.lane, shape, reach) {
-                    out[k][slot].push(Blocker { s0, s1, speed, kind });
+                if let Some((s0, s1, l0, l1)) = project_shape(&e.lane, shape, reach) {
+                    out[k][slot].push(Blocker { s0, s1, speed, kind, l0, l1 });
                 }
             }
         }
@@ -246,9 +340,46 @@ impl RouteGraph {
     }
 }
 
+/// Whether free cells `free[lateral][s]` connect the first column (`s = 0`) to the last, moving
+/// along `s` and sideways one lateral step at a time.
+fn crosses(free: &[Vec<bool>]) -> bool {
+    let n_lat = free.len();
+    let n = free.first().map_or(0, |c| c.len());
+    if n == 0 {
+        return true;
+    }
+    let mut seen = vec![vec![false; n]; n_lat];
+    let mut stack: Vec<(usize, usize)> = (0..n_lat).filter(|&j| free[j][0]).map(|j| (j, 0)).collect();
+    for &(j, i) in &stack {
+        seen[j][i] = true;
+    }
+    while let Some((j, i)) = stack.pop() {
+        if i + 1 == n {
+            return true;
+        }
+        let mut nb = vec![(j, i + 1)];
+        if i > 0 {
+            nb.push((j, i - 1));
+        }
+        if j > 0 {
+            nb.push((j - 1, i));
+        }
+        if j + 1 < n_lat {
+            nb.push((j + 1, i));
+        }
+        for (a, b) in nb {
+            if free[a][b] && !seen[a][b] {
+                seen[a][b] = true;
+                stack.push((a, b));
+            }
+        }
+    }
+    false
+}
+
 /// The interval `[s0, s1]` along `lane` over which `shape` comes within `reach` of the lane's
 /// centre line, if it does anywhere on the lane (with 10 m of slack beyond either end).
-fn project_shape(lane: &super::lane::Lane, shape: &Shape, reach: f64) -> Option<(f64, f64)> {
+fn project_shape(lane: &super::lane::Lane, shape: &Shape, reach: f64) -> Option<(f64, f64, f64, f64)> {
     let (mut s0, mut s1, mut l0, mut l1) = (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
     match shape {
         Shape::Box(b) => {
@@ -272,7 +403,7 @@ fn project_shape(lane: &super::lane::Lane, shape: &Shape, reach: f64) -> Option<
     if s1 < -10.0 || s0 > len + 10.0 || s1 - s0 > 20.0 {
         return None;
     }
-    (l1 > -reach && l0 < reach).then_some((s0, s1))
+    (l1 > -reach && l0 < reach).then_some((s0, s1, l0, l1))
 }
 
 /// The ego's place on the route.
@@ -385,6 +516,9 @@ pub struct EpisodeReport {
     pub crash_object_steps: usize,
     /// Final route completion.
     pub route_completion: f64,
+    /// Whether a continuous line cuts across the whole route (see [`Planner::route_cuts`]): no
+    /// car can finish such a scenario.
+    pub route_cut: bool,
     /// Ego positions (m), one per step including the start, when recorded.
     pub trajectory: Vec<[f64; 2]>,
 }
@@ -421,6 +555,22 @@ impl Planner {
         self.last_step = 0;
         self.last_k = 0;
         self.decision = Decision::default();
+    }
+
+    /// Where continuous or side lines cut across every lane of a route road in the current
+    /// episode's scenario (known after the first [`Planner::act`]): route road index and the
+    /// stretch `[s0, s1]` (m along its lanes) that no car can pass without ending out of road.
+    pub fn route_cuts(&self) -> Vec<(usize, f64, f64)> {
+        let Some(g) = &self.graph else { return Vec::new() };
+        let mut out = Vec::new();
+        for (k, road) in g.statics.iter().enumerate() {
+            if let Some(first) = road.first() {
+                for b in first.iter().filter(|b| b.kind == BlockerKind::LineCut) {
+                    out.push((k, b.s0, b.s1));
+                }
+            }
+        }
+        out
     }
 
     /// What the planner decided at the last step.
@@ -536,14 +686,15 @@ impl Planner {
         // Interaction with the nearest blocker on the target chain (and on the lane being left
         // while the change is not done).
         let mut leader = self.scan(g, place.k, target, s_t, self.cfg.horizon);
-        if place.slot != target && lat_t.abs() > w / 2.0 - hw {
-            let own = self.scan(g, place.k, place.slot, place.s, self.cfg.horizon);
+        if place.slot != target {
+            // The lane being left: its blockers count where the planned path still overlaps them.
+            let own = self.own_lane_leader(g, t, place, target, blend, hw);
             if own.dist < leader.dist {
                 leader = own;
             }
         }
         let mut a_int = f64::INFINITY;
-        if leader.kind.is_some() {
+        if leader.kind.is_some() && leader.kind != Some(BlockerKind::LineCut) {
             let gap = leader.dist - hl;
             let vl = leader.speed.max(0.0);
             let b = self.cfg.comfort_decel;
@@ -625,20 +776,44 @@ impl Planner {
                         for tau in [0.5, 1.0, 1.5] {
                             let mut b = fp;
                             b.center = Vec2::new(c[0] + vel[0] * tau, c[1] + vel[1] * tau);
-                            if let Some((s0, s1)) = project_shape(&e.lane, &Shape::Box(b), reach) {
+                            if let Some((s0, s1, l0, l1)) = project_shape(&e.lane, &Shape::Box(b), reach) {
                                 hit = Some(match hit {
-                                    Some((a0, a1)) => (a0.min(s0), a1.max(s1)),
-                                    None => (s0, s1),
+                                    Some((a0, a1, b0, b1)) => (a0.min(s0), a1.max(s1), b0.min(l0), b1.max(l1)),
+                                    None => (s0, s1, l0, l1),
                                 });
                             }
                         }
                     }
-                    if let Some((s0, s1)) = hit {
-                        self.dynamic[kk][slot].push(Blocker { s0, s1, speed: along, kind: BlockerKind::Vehicle });
+                    if let Some((s0, s1, l0, l1)) = hit {
+                        self.dynamic[kk][slot].push(Blocker { s0, s1, speed: along, kind: BlockerKind::Vehicle, l0, l1 });
                     }
                 }
             }
         }
+    }
+
+    /// The first blocker of the ego's own lane (`place.slot`, road `place.k`, while changing into
+    /// `target`) that the planned path (lateral offset `blend`) would still touch.
+    fn own_lane_leader(&self, g: &RouteGraph, t: &LaneTable, place: Place, target: usize, blend: Option<Blend>, hw: f64) -> Hit {
+        let w = t.lanes[g.lanes[place.k][place.slot].entry].lane.width;
+        // Own lane centre in target-lane lateral coordinates (slots grow to the right).
+        let c_own = (place.slot as f64 - target as f64) * w;
+        let mut best = Hit::FREE;
+        for (list, is_static) in [(&g.statics[place.k][place.slot], true), (&self.dynamic[place.k][place.slot], false)] {
+            for b in list.iter() {
+                let d = b.s0 - place.s;
+                if b.s0 < place.s - 1.0 || d >= best.dist {
+                    continue;
+                }
+                let o = blend.map_or(0.0, |bl| bl.offset_at(self.odo + d.max(0.0)));
+                let centre = o - c_own;
+                let m = hw + if is_static { self.cfg.static_margin } else { self.cfg.vehicle_margin };
+                if b.l1 > centre - m && b.l0 < centre + m {
+                    best = Hit { dist: d, speed: if is_static { 0.0 } else { b.speed }, kind: Some(b.kind) };
+                }
+            }
+        }
+        best
     }
 
     /// The first blocker along the chain from `(k, slot, s)`, searching `budget` metres. At a
@@ -938,7 +1113,7 @@ fn accel_to_throttle(a: f64, v: f64, p: &super::vehicle::VehicleParams) -> f64 {
         let gain = 0.15 * p.max_brake_force;
         let u = (a / gain).clamp(-1.0, 0.0);
         if v < 0.3 {
-            -1.0f64.min(-u.abs().max(0.5))
+            u.min(-0.5)
         } else {
             u
         }
@@ -951,11 +1126,16 @@ pub fn run_episode(env: &mut MetaDrive, planner: &mut Planner, seed: u64, record
     env.reset(Some(seed));
     planner.reset();
     let mut rep = EpisodeReport { seed, ..EpisodeReport::default() };
+    let mut first = true;
     if record {
         rep.trajectory.push(env.ego().state().position);
     }
     loop {
         let a = planner.act(env);
+        if first {
+            rep.route_cut = !planner.route_cuts().is_empty();
+            first = false;
+        }
         let Ok(step) = env.step(&Action::Continuous(a.to_vec())) else { break };
         rep.steps += 1;
         rep.ret += step.reward;
