@@ -88,7 +88,9 @@ fn expert_solves_1000_seeds_of_every_minigrid_id() {
 fn expert_eval_prints_text_by_default() {
     let o = aim(&["expert", "eval", "--env", "MiniGrid-FourRooms-v0", "--episodes", "5"]);
     assert!(o.status.success());
-    assert!(stdout(&o).contains("success rate  1.000"), "{}", stdout(&o));
+    let out = stdout(&o);
+    let line = out.lines().find(|l| l.starts_with("success rate")).unwrap_or_else(|| panic!("{out}"));
+    assert_eq!(line.split_whitespace().last(), Some("1.000"), "{out}");
 }
 
 #[test]
