@@ -1,6 +1,6 @@
 //! Evaluation: the agent alone, deterministic (mu_r), on held-out seeds.
 
-use aim_envs::Env;
+use aim_envs::{Env, Metrics};
 
 use crate::agent::{encode_obs, Policy, Spaces};
 
@@ -12,11 +12,15 @@ pub struct EvalResult {
     pub mean_return: f64,
     pub mean_length: f64,
     pub mean_cost: f64,
+    /// Mean route completion at the episode ends, where the environment has it (driving).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub route_completion: Option<f64>,
 }
 
 /// Runs `episodes` episodes with seeds `seed_start..`, the policy acting alone and greedily.
 pub fn evaluate(env: &mut dyn Env, policy: &Policy, spaces: &Spaces, episodes: u64, seed_start: u64) -> Result<EvalResult, aim_envs::EnvError> {
     let (mut successes, mut ret, mut len, mut cost) = (0u64, 0.0, 0u64, 0.0);
+    let mut route: Option<f64> = None;
     for i in 0..episodes {
         let (mut obs, _) = env.reset(Some(seed_start + i));
         loop {
@@ -29,11 +33,14 @@ pub fn evaluate(env: &mut dyn Env, policy: &Policy, spaces: &Spaces, episodes: u
                 successes += 1;
             }
             if step.done() {
+                if let Metrics::MetaDrive(m) = &step.info.metrics {
+                    *route.get_or_insert(0.0) += m.route_completion;
+                }
                 break;
             }
             obs = step.obs;
         }
     }
     let n = episodes.max(1) as f64;
-    Ok(EvalResult { episodes, success_rate: successes as f64 / n, mean_return: ret / n, mean_length: len as f64 / n, mean_cost: cost / n })
+    Ok(EvalResult { episodes, success_rate: successes as f64 / n, mean_return: ret / n, mean_length: len as f64 / n, mean_cost: cost / n, route_completion: route.map(|r| r / n) })
 }

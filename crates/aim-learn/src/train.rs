@@ -24,6 +24,7 @@
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
+use aim_envs::metadrive::env::Split;
 use aim_envs::registry::{ActionSet, MakeOptions};
 use aim_envs::rng::{splitmix64, Pcg64, Pcg64State};
 use aim_envs::Env;
@@ -35,7 +36,7 @@ use crate::algo::hg_dagger::HgDagger;
 use crate::algo::{Learner, Losses, Method, METHODS};
 use crate::buffer::{Buffer, Transition};
 use crate::eval::{evaluate, EvalResult};
-use crate::expert::{make_expert, Expert};
+use crate::expert::{make_named_expert, Expert};
 use crate::gate::Accounting;
 use crate::state;
 
@@ -89,6 +90,17 @@ pub struct TrainConfig {
     /// The simulated human's eps in f(a_r, a_h) for continuous actions (discrete: unused).
     #[serde(default = "default_expert_eps")]
     pub expert_eps: f64,
+    /// The simulated human (`bfs` on MiniGrid; `planner`, `ppo` or `ppo-sampled` on MetaDrive);
+    /// default: the environment's own (see `aim_learn::expert::make_expert`).
+    #[serde(default)]
+    pub expert: Option<String>,
+    /// MetaDrive: the scenarios trained on (default `train`, seeds 100-149).
+    #[serde(default)]
+    pub split: Option<Split>,
+    /// MetaDrive: the scenarios evaluated on (default `test`, seeds 1000-1049: evaluation
+    /// episode k runs test map 1000 + k).
+    #[serde(default)]
+    pub eval_split: Option<Split>,
     /// AIM's options.
     #[serde(default)]
     pub aim: AimConfig,
@@ -125,6 +137,12 @@ impl TrainConfig {
     /// Fills environment-dependent defaults (paper hyperparameters) and checks every value.
     pub fn resolve(mut self, spaces: &Spaces) -> Result<Self, TrainError> {
         let grid = spaces.grid_channels.is_some();
+        if self.is_metadrive() {
+            // The MiniGrid action set does not apply; the splits get their defaults.
+            self.actions = ActionSet::Full;
+            self.split.get_or_insert(Split::Train);
+            self.eval_split.get_or_insert(Split::Test);
+        }
         self.batch_size.get_or_insert(if grid { 200 } else { 1024 });
         self.grad_steps.get_or_insert(if grid { 32 } else { 1 });
         self.max_total_steps.get_or_insert(self.budget.saturating_mul(5));
@@ -164,6 +182,12 @@ impl TrainConfig {
         if self.frame_stack == 0 {
             return bad("frame_stack", "must be at least 1".into());
         }
+        if self.is_metadrive() && self.frame_stack != 1 {
+            return bad("frame_stack", "frame stacking is a MiniGrid option".into());
+        }
+        if !self.is_metadrive() && (self.split.is_some() || self.eval_split.is_some()) {
+            return bad("split", format!("scenario splits are MetaDrive options; `{}` has none", self.env));
+        }
         if !(self.aim.delta > 0.0 && self.aim.delta < 1.0) {
             return bad("aim.delta", format!("must lie in (0, 1), got {}", self.aim.delta));
         }
@@ -176,7 +200,18 @@ impl TrainConfig {
         Ok(())
     }
 
-    pub fn make_options(&self) -> MakeOptions {
+    /// Whether the environment is a driving one (continuous control, scenario splits).
+    pub fn is_metadrive(&self) -> bool {
+        aim_envs::registry::METADRIVE_IDS.contains(&self.env.as_str())
+    }
+
+    /// Options of the training environment (`eval = false`) or the evaluation one.
+    pub fn make_options(&self, eval: bool) -> MakeOptions {
+        if self.is_metadrive() {
+            let split = if eval { self.eval_split.unwrap_or(Split::Test) } else { self.split.unwrap_or(Split::Train) };
+            let split = (self.env != "MetaDrive-Toy-v0").then_some(split);
+            return MakeOptions { split, ..MakeOptions::default() };
+        }
         MakeOptions { actions: self.actions, frame_stack: self.frame_stack, ..MakeOptions::default() }
     }
 
@@ -228,16 +263,22 @@ pub struct MetricsRow {
     pub policy_loss: Option<f64>,
     /// Mean proxy-Q loss J since the previous row.
     pub proxy_q_loss: Option<f64>,
+    /// Mean route completion of the evaluation (driving only).
+    #[serde(default)]
+    pub route_completion: Option<f64>,
+    /// Mean episode cost of the evaluation.
+    #[serde(default)]
+    pub mean_cost: f64,
     pub wall_s: f64,
 }
 
 impl MetricsRow {
-    pub const HEADER: &'static str = "expert_involved_steps,expert_data,total_steps,episodes,intervention_rate,window_intervention_rate,success_rate,mean_return,mean_length,beta,eps,policy_loss,proxy_q_loss,wall_s";
+    pub const HEADER: &'static str = "expert_involved_steps,expert_data,total_steps,episodes,intervention_rate,window_intervention_rate,success_rate,mean_return,mean_length,beta,eps,policy_loss,proxy_q_loss,route_completion,mean_cost,wall_s";
 
     fn csv(&self) -> String {
         let o = |v: Option<f64>| v.map(|x| format!("{x}")).unwrap_or_default();
         format!(
-            "{},{},{},{},{},{},{},{},{},{},{},{},{},{:.3}",
+            "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{:.3}",
             self.expert_involved_steps,
             self.expert_data,
             self.total_steps,
@@ -251,6 +292,8 @@ impl MetricsRow {
             o(self.eps),
             o(self.policy_loss),
             o(self.proxy_q_loss),
+            o(self.route_completion),
+            self.mean_cost,
             self.wall_s
         )
     }
@@ -262,6 +305,12 @@ pub struct CheckpointFigures {
     pub success_rate: f64,
     pub mean_return: f64,
     pub mean_length: f64,
+    /// Mean route completion (driving only).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub route_completion: Option<f64>,
+    /// Mean episode cost.
+    #[serde(default)]
+    pub mean_cost: f64,
     /// Expert-involved steps when the checkpoint was taken.
     pub expert_involved_steps: u64,
 }
@@ -354,12 +403,12 @@ fn make_method(cfg: &TrainConfig, spaces: &Spaces, seed: u64) -> Box<dyn Method>
 impl Run {
     /// A fresh run from a configuration (resolved and validated here).
     pub fn new(cfg: TrainConfig) -> Result<Self, TrainError> {
-        let options = cfg.make_options();
-        let env = aim_envs::make_with(&cfg.env, &options)?;
-        let eval_env = aim_envs::make_with(&cfg.env, &options)?;
-        let spaces = Spaces::new(&env.observation_space(), &env.action_space())?;
+        let probe = aim_envs::make_with(&cfg.env, &cfg.make_options(false))?;
+        let spaces = Spaces::new(&probe.observation_space(), &probe.action_space())?;
         let cfg = cfg.resolve(&spaces)?;
-        let expert = make_expert(&*env, cfg.actions)?;
+        let env = aim_envs::make_with(&cfg.env, &cfg.make_options(false))?;
+        let eval_env = aim_envs::make_with(&cfg.env, &cfg.make_options(true))?;
+        let expert = make_named_expert(&*env, cfg.actions, cfg.expert.as_deref())?;
         let s = cfg.seed;
         let learner = Learner {
             spaces: spaces.clone(),
@@ -440,7 +489,7 @@ impl Run {
                     expert_involved_steps: self.acc.expert_involved_steps,
                     budget: self.cfg.budget,
                     total_steps: self.acc.total_steps,
-                    last_eval: self.rows.last().map(|r| EvalResult { episodes: self.cfg.eval_episodes, success_rate: r.success_rate, mean_return: r.mean_return, mean_length: r.mean_length, mean_cost: 0.0 }),
+                    last_eval: self.rows.last().map(|r| EvalResult { episodes: self.cfg.eval_episodes, success_rate: r.success_rate, mean_return: r.mean_return, mean_length: r.mean_length, mean_cost: r.mean_cost, route_completion: r.route_completion }),
                 });
                 if !go_on {
                     return Err(TrainError::Interrupted);
@@ -489,10 +538,19 @@ impl Run {
             eps: g.eps,
             policy_loss,
             proxy_q_loss,
+            route_completion: r.route_completion,
+            mean_cost: r.mean_cost,
             wall_s,
         };
         self.window_start = (self.acc.total_steps, self.acc.expert_data);
-        let figures = CheckpointFigures { success_rate: r.success_rate, mean_return: r.mean_return, mean_length: r.mean_length, expert_involved_steps: self.acc.expert_involved_steps };
+        let figures = CheckpointFigures {
+            success_rate: r.success_rate,
+            mean_return: r.mean_return,
+            mean_length: r.mean_length,
+            route_completion: r.route_completion,
+            mean_cost: r.mean_cost,
+            expert_involved_steps: self.acc.expert_involved_steps,
+        };
         let better = match self.best {
             None => true,
             Some(b) => (r.success_rate, r.mean_return) > (b.success_rate, b.mean_return),
@@ -530,7 +588,14 @@ impl Run {
             takeovers: self.acc.takeovers,
             episodes: self.acc.episodes,
             best: self.best.unwrap_or_default(),
-            last: CheckpointFigures { success_rate: last.success_rate, mean_return: last.mean_return, mean_length: last.mean_length, expert_involved_steps: last.expert_involved_steps },
+            last: CheckpointFigures {
+                success_rate: last.success_rate,
+                mean_return: last.mean_return,
+                mean_length: last.mean_length,
+                route_completion: last.route_completion,
+                mean_cost: last.mean_cost,
+                expert_involved_steps: last.expert_involved_steps,
+            },
             intervention_rate_quarters: quarters,
             wall_s,
         }
@@ -639,9 +704,10 @@ pub fn resume(dir: &Path, progress: &mut dyn FnMut(&Progress) -> bool) -> Result
 /// run's configuration, on `episodes` episodes from `seed_start` (default: the run's
 /// evaluation seeds).
 pub fn evaluate_checkpoint(cfg: TrainConfig, path: &Path, episodes: u64, seed_start: Option<u64>) -> Result<(EvalResult, TrainConfig), TrainError> {
-    let mut env = aim_envs::make_with(&cfg.env, &cfg.make_options())?;
-    let spaces = Spaces::new(&env.observation_space(), &env.action_space())?;
+    let probe = aim_envs::make_with(&cfg.env, &cfg.make_options(true))?;
+    let spaces = Spaces::new(&probe.observation_space(), &probe.action_space())?;
     let cfg = cfg.resolve(&spaces)?;
+    let mut env = aim_envs::make_with(&cfg.env, &cfg.make_options(true))?;
     let mut policy = Policy::new(&spaces, cfg.lr as f32, 0);
     policy.load(path)?;
     let r = evaluate(&mut *env, &policy, &spaces, episodes, seed_start.unwrap_or(cfg.eval_seed_start))?;

@@ -70,6 +70,15 @@ pub struct TrainArgs {
     /// AIM: bootstrap of J_TD for discrete actions: max (Eq. 4) or agent (Q at mu_r(s')).
     #[arg(long, value_parser = ["max", "agent"])]
     td_bootstrap: Option<String>,
+    /// The simulated human: bfs (MiniGrid); planner, ppo or ppo-sampled (MetaDrive).
+    #[arg(long)]
+    expert: Option<String>,
+    /// MetaDrive: the training scenarios, train (default) or test.
+    #[arg(long)]
+    split: Option<aim_envs::metadrive::env::Split>,
+    /// MetaDrive: the evaluation scenarios, test (default) or train.
+    #[arg(long)]
+    eval_split: Option<aim_envs::metadrive::env::Split>,
     /// Threads of the network kernels (default: all cores).
     #[arg(long)]
     threads: Option<usize>,
@@ -143,6 +152,15 @@ fn config_from(args: &TrainArgs) -> anyhow::Result<TrainConfig> {
     }
     if let Some(v) = args.max_total_steps {
         cfg.max_total_steps = Some(v);
+    }
+    if let Some(v) = &args.expert {
+        cfg.expert = Some(v.clone());
+    }
+    if let Some(v) = args.split {
+        cfg.split = Some(v);
+    }
+    if let Some(v) = args.eval_split {
+        cfg.eval_split = Some(v);
     }
     if let Some(v) = &args.td_bootstrap {
         cfg.aim.td_bootstrap = if v == "agent" { aim_learn::algo::aim::TdBootstrap::Agent } else { aim_learn::algo::aim::TdBootstrap::Max };
