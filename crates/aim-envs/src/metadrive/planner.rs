@@ -322,8 +322,8 @@ impl RouteGraph {
     fn project(&self, t: &LaneTable, shape: &Shape, speed: f64, kind: BlockerKind, reach: f64, k_from: usize, out: &mut [Vec<Vec<Blocker>>]) {
         let c: [f64; 2] = shape.center().into();
         let rad = shape.bounding_radius();
-        for k in k_from..self.lanes.len() {
-            for (slot, l) in self.lanes[k].iter().enumerate() {
+        for (k, road) in self.lanes.iter().enumerate().skip(k_from) {
+            for (slot, l) in road.iter().enumerate() {
                 let e = &t.lanes[l.entry];
                 if !e.in_bounds(c, rad) {
                     continue;
@@ -510,8 +510,11 @@ pub struct EpisodeReport {
     pub success: bool,
     /// Whether it ended out of road.
     pub out_of_road: bool,
-    /// Steps with a vehicle contact.
+    /// Steps with a vehicle contact (any vehicle the environment counts).
     pub crash_vehicle_steps: usize,
+    /// Of those, steps where the only vehicle touched is one traffic had removed (it left every
+    /// lane; the environment still counts its body).
+    pub crash_removed_steps: usize,
     /// Steps with a static-object contact.
     pub crash_object_steps: usize,
     /// Final route completion.
@@ -611,7 +614,7 @@ impl Planner {
         }
         self.since_change = self.since_change.saturating_add(1);
         let nav = env.navigation().expect("navigation after reset");
-        let Some(place) = self.locate(env, t, g, nav.current_road(), st.position) else {
+        let Some(place) = self.locate(t, g, nav.current_road(), st.position) else {
             // Off the route entirely: brake.
             return [0.0, -1.0];
         };
@@ -645,7 +648,7 @@ impl Planner {
         let hw = params.width / 2.0;
         let w = t.lanes[g.lanes[place.k][target].entry].lane.width;
         // Where the ego is relative to the target lane.
-        let (mut s_t, mut lat_t) = t.lanes[g.lanes[place.k][target].entry].lane.local_coordinates(st.position);
+        let (mut s_t, lat_t) = t.lanes[g.lanes[place.k][target].entry].lane.local_coordinates(st.position);
         let changing = self.blend.is_some_and(|b| self.odo < b.start + b.length) || lat_t.abs() > 0.6 * w;
         if !changing && self.since_change > 20 {
             if let Some(n) = self.choose_lane(g, t, place.k, target, s_t, v, hl) {
@@ -656,10 +659,8 @@ impl Planner {
                 self.since_change = 0;
                 target = n;
                 s_t = s_n;
-                lat_t = lat_n;
             }
         }
-        let _ = lat_t;
         self.target = Some((place.k, target));
         let blend = self.blend.filter(|b| self.odo < b.start + b.length);
 
@@ -693,6 +694,10 @@ impl Planner {
                 leader = own;
             }
         }
+        let yield_hit = self.yield_leader(env, t, &path, v, hl, hw);
+        if yield_hit.dist < leader.dist {
+            leader = yield_hit;
+        }
         let mut a_int = f64::INFINITY;
         if leader.kind.is_some() && leader.kind != Some(BlockerKind::LineCut) {
             let gap = leader.dist - hl;
@@ -714,8 +719,7 @@ impl Planner {
     /// The ego's route road, lane and lane coordinates: the lane of route road `k` (from the
     /// navigation's road, never behind the last one found) nearest laterally, moving on to the
     /// next route road once past the lane's end.
-    fn locate(&self, env: &MetaDrive, t: &LaneTable, g: &RouteGraph, nav_road: usize, p: [f64; 2]) -> Option<Place> {
-        let _ = env;
+    fn locate(&self, t: &LaneTable, g: &RouteGraph, nav_road: usize, p: [f64; 2]) -> Option<Place> {
         let nk = g.roads.iter().enumerate().skip(self.last_k).find(|(_, &r)| r == nav_road).map(|(k, _)| k);
         let mut k = nk.unwrap_or(self.last_k).max(self.last_k);
         loop {
@@ -770,26 +774,123 @@ impl Planner {
                     let (s, _) = e.lane.local_coordinates(c);
                     let dir = e.lane.direction_at(s.clamp(0.0, l.length));
                     let along = vel[0] * dir[0] + vel[1] * dir[1];
-                    let mut hit = project_shape(&e.lane, &Shape::Box(fp), reach);
-                    // A vehicle crossing or merging: also where it will be.
-                    if speed > 1.0 && along < 0.9 * speed {
-                        for tau in [0.5, 1.0, 1.5] {
-                            let mut b = fp;
-                            b.center = Vec2::new(c[0] + vel[0] * tau, c[1] + vel[1] * tau);
-                            if let Some((s0, s1, l0, l1)) = project_shape(&e.lane, &Shape::Box(b), reach) {
-                                hit = Some(match hit {
-                                    Some((a0, a1, b0, b1)) => (a0.min(s0), a1.max(s1), b0.min(l0), b1.max(l1)),
-                                    None => (s0, s1, l0, l1),
-                                });
-                            }
-                        }
-                    }
+                    let hit = project_shape(&e.lane, &Shape::Box(fp), reach);
                     if let Some((s0, s1, l0, l1)) = hit {
                         self.dynamic[kk][slot].push(Blocker { s0, s1, speed: along, kind: BlockerKind::Vehicle, l0, l1 });
                     }
                 }
             }
         }
+    }
+
+    /// Yielding to traffic that crosses or merges into the path: each driving vehicle is moved
+    /// along its lane for `CONFLICT_HORIZON` seconds; where its footprint meets the ego's
+    /// footprint placed on the path (headings more than 30 deg apart), the time window it
+    /// occupies that stretch is compared with when the ego, accelerating from its speed to the
+    /// cruise speed, would be there. On overlap (with a second of margin each side) the ego
+    /// yields: the start of the stretch becomes a stationary blocker, unless it is too close to
+    /// stop before (then it goes on).
+    fn yield_leader(&self, env: &MetaDrive, t: &LaneTable, path: &[PathPoint], v: f64, hl: f64, hw: f64) -> Hit {
+        const CONFLICT_HORIZON: f64 = 4.0;
+        const DT_PRED: f64 = 0.25;
+        let mut best = Hit::FREE;
+        if path.len() < 2 {
+            return best;
+        }
+        let ego_p = env.ego().state().position;
+        let margin = self.cfg.vehicle_margin;
+        let d_reach = path.last().map_or(0.0, |p| p.d);
+        // Time for the ego to reach path distance d from its speed, accelerating to cruise.
+        let a = self.cfg.max_accel;
+        let vc = self.cfg.cruise_speed.max(v);
+        let time_to = |d: f64| -> f64 {
+            let d = d.max(0.0);
+            let d_acc = (vc * vc - v * v) / (2.0 * a);
+            if d <= d_acc {
+                ((v * v + 2.0 * a * d).sqrt() - v) / a
+            } else {
+                (vc - v) / a + (d - d_acc) / vc
+            }
+        };
+        for tv in env.traffic().vehicles() {
+            if tv.state != TrafficState::Driving {
+                continue;
+            }
+            let st = tv.vehicle.state();
+            let speed = st.speed();
+            let c = st.position;
+            if speed < 0.5 || (c[0] - ego_p[0]).hypot(c[1] - ego_p[1]) > d_reach + speed * CONFLICT_HORIZON + 10.0 {
+                continue;
+            }
+            let fp = tv.footprint();
+            let own = t.lane_index(tv.lane(env.traffic().graph())).map(|i| &t.lanes[i].lane);
+            let (s_v, lat_v) = own.map_or((0.0, 0.0), |l| l.local_coordinates(c));
+            let reach = fp.bounding_radius() + 0.5 * (4.515f64).hypot(1.852) + margin;
+            // Conflict stretch on the path and the vehicle's time window there.
+            let (mut d_in, mut d_out, mut t_first, mut t_last) = (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
+            let steps = (CONFLICT_HORIZON / DT_PRED) as usize;
+            for i in 0..=steps {
+                let tau = i as f64 * DT_PRED;
+                let mut b = fp;
+                match own {
+                    Some(lane) => {
+                        let s2 = s_v + speed * tau;
+                        let len = lane.length();
+                        if s2 <= len {
+                            b.center = Vec2::from(lane.position(s2, lat_v));
+                            b.heading = lane.heading_at(s2);
+                        } else {
+                            let e = lane.position(len, lat_v);
+                            let h = lane.heading_at(len);
+                            b.center = Vec2::new(e[0] + (s2 - len) * h.cos(), e[1] + (s2 - len) * h.sin());
+                            b.heading = h;
+                        }
+                    }
+                    None => {
+                        b.center = Vec2::new(c[0] + st.velocity[0] * tau, c[1] + st.velocity[1] * tau);
+                    }
+                }
+                for p in path {
+                    let dx = p.p[0] - b.center.x;
+                    let dy = p.p[1] - b.center.y;
+                    if dx * dx + dy * dy > reach * reach {
+                        continue;
+                    }
+                    // Only crossing or merging traffic: followers and leaders are the IDM's.
+                    if wrap(b.heading - p.heading).abs() < 0.5 {
+                        continue;
+                    }
+                    let eb = super::geometry::OrientedBox::new(Vec2::from(p.p), p.heading, 2.0 * hl + 2.0 * margin, 2.0 * hw + 2.0 * margin);
+                    if eb.overlaps_box(&b) {
+                        d_in = d_in.min(p.d);
+                        d_out = d_out.max(p.d);
+                        t_first = t_first.min(tau);
+                        t_last = t_last.max(tau);
+                    }
+                }
+            }
+            if !d_in.is_finite() {
+                continue;
+            }
+            // When would the ego occupy the stretch?
+            let t_in = time_to(d_in - hl);
+            let t_out = time_to(d_out + hl);
+            let clear_before = t_out + 1.0 < t_first;
+            let arrives_after = t_in > t_last + 1.0 && t_last < CONFLICT_HORIZON - DT_PRED;
+            if clear_before || arrives_after {
+                continue;
+            }
+            // Can the ego stop before the stretch?
+            let stop = v * v / (2.0 * 0.6 * self.cfg.max_decel) + v * 0.2;
+            if d_in - hl < stop + 0.5 {
+                continue;
+            }
+            let dist = d_in + hl - self.cfg.min_gap + 1.0;
+            if dist < best.dist {
+                best = Hit { dist, speed: 0.0, kind: Some(BlockerKind::Vehicle) };
+            }
+        }
+        best
     }
 
     /// The first blocker of the ego's own lane (`place.slot`, road `place.k`, while changing into
@@ -887,6 +988,7 @@ impl Planner {
     /// The neighbour lane to change into now, if any: towards the best-scoring reachable lane,
     /// when it is freer by the hysteresis, the line may be crossed for the whole manoeuvre, and
     /// the neighbour has room ahead and behind.
+    #[allow(clippy::too_many_arguments)]
     fn choose_lane(&self, g: &RouteGraph, t: &LaneTable, k: usize, cur: usize, s: f64, v: f64, hl: f64) -> Option<usize> {
         let n = g.lane_count(k);
         let cur_score = self.lane_score(g, k, cur, s);
@@ -922,9 +1024,15 @@ impl Planner {
         if !self.line_crossable(g, k, cur, nb, s, 0.8 * length) {
             return None;
         }
+        // The neighbour must really lie beside the current lane here (MetaDrive's out-ramp
+        // deceleration lane can run diagonally across its road).
+        let w = t.lanes[g.lanes[k][cur].entry].lane.width;
+        let here = t.lanes[g.lanes[k][cur].entry].lane.position(s.clamp(0.0, g.lanes[k][cur].length), 0.0);
+        let (_, lat_nb) = t.lanes[g.lanes[k][nb].entry].lane.local_coordinates(here);
+        if (lat_nb.abs() - w).abs() > 0.5 {
+            return None;
+        }
         // Room for vehicles in the neighbour lane.
-        let lane = &t.lanes[g.lanes[k][nb].entry].lane;
-        let _ = lane;
         if !self.gap_ok(g, k, nb, s, v, hl) {
             return None;
         }
@@ -1143,6 +1251,15 @@ pub fn run_episode(env: &mut MetaDrive, planner: &mut Planner, seed: u64, record
         let m = env.metrics();
         if m.crash_vehicle {
             rep.crash_vehicle_steps += 1;
+            // Contacts are pushed apart within the step: look slightly beyond the footprint.
+            let mut ego = env.ego_box();
+            ego.length += 0.6;
+            ego.width += 0.6;
+            let removed = env.traffic().vehicles().iter().any(|v| v.state == TrafficState::Removed && v.footprint().overlaps_box(&ego));
+            let live = env.traffic().vehicles().iter().any(|v| v.state != TrafficState::Removed && v.footprint().overlaps_box(&ego));
+            if removed && !live {
+                rep.crash_removed_steps += 1;
+            }
         }
         if m.crash_object {
             rep.crash_object_steps += 1;
@@ -1158,4 +1275,77 @@ pub fn run_episode(env: &mut MetaDrive, planner: &mut Planner, seed: u64, record
         }
     }
     rep
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::metadrive::env::{DriveConfig, Split};
+
+    #[test]
+    fn blend_goes_from_offset_to_zero_smoothly() {
+        let b = Blend { start: 10.0, length: 20.0, offset: -3.5 };
+        assert_eq!(b.offset_at(0.0), -3.5);
+        assert_eq!(b.offset_at(10.0), -3.5);
+        assert!((b.offset_at(20.0) + 1.75).abs() < 1e-12);
+        assert!(b.offset_at(30.0).abs() < 1e-12);
+        assert_eq!(b.offset_at(50.0), 0.0);
+    }
+
+    #[test]
+    fn throttle_mapping_signs() {
+        let p = crate::metadrive::vehicle::VehicleParams::ego(0.5);
+        assert_eq!(accel_to_throttle(10.0, 5.0, &p), 1.0);
+        assert!(accel_to_throttle(0.0, 5.0, &p) > 0.0);
+        assert_eq!(accel_to_throttle(-0.36, 5.0, &p), 0.0);
+        assert!(accel_to_throttle(-3.0, 5.0, &p) < 0.0);
+        assert_eq!(accel_to_throttle(-100.0, 5.0, &p), -1.0);
+        // Standing still: hold the brake.
+        assert!(accel_to_throttle(-0.5, 0.0, &p) <= -0.5);
+    }
+
+    #[test]
+    fn flood_fill_finds_a_way_round_or_a_cut() {
+        let open = vec![vec![true; 5]; 3];
+        assert!(crosses(&open));
+        let mut wall = open.clone();
+        for col in wall.iter_mut() {
+            col[2] = false;
+        }
+        assert!(!crosses(&wall));
+        // A diagonal staircase with a gap on one side is passable.
+        let mut stairs = open;
+        stairs[0][1] = false;
+        stairs[1][2] = false;
+        assert!(crosses(&stairs));
+    }
+
+    #[test]
+    fn route_lanes_connect_on_a_test_map() {
+        let mut env = MetaDrive::new("MetaDrive-Safe-v0", DriveConfig::safe(Split::Test)).unwrap();
+        env.reset(Some(1000));
+        let mut p = Planner::default();
+        let a = p.act(&env);
+        assert!(a.iter().all(|x| x.is_finite() && (-1.0..=1.0).contains(x)));
+        let g = p.graph.as_ref().unwrap();
+        // Every route road but the last has at least one lane continuing into the next one, and
+        // the successors' starts meet the lane ends.
+        let t = &env.scenario().unwrap().table;
+        for k in 0..g.lanes.len() - 1 {
+            assert!(g.lanes[k].iter().any(|l| !l.succ.is_empty()), "road {k} leads nowhere");
+            for l in &g.lanes[k] {
+                for &j in &l.succ {
+                    let e = t.lanes[l.entry].lane.end();
+                    let s = t.lanes[g.lanes[k + 1][j].entry].lane.start();
+                    assert!((e[0] - s[0]).hypot(e[1] - s[1]) < CONNECT_TOLERANCE);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn brakes_before_reset() {
+        let env = MetaDrive::new("MetaDrive-Safe-v0", DriveConfig::safe(Split::Test)).unwrap();
+        assert_eq!(Planner::default().act(&env), [0.0, -1.0]);
+    }
 }
