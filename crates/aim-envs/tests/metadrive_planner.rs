@@ -22,7 +22,9 @@ fn evaluate(split: Split) -> (Summary, Vec<EpisodeReport>) {
     let mut env = MetaDrive::new("MetaDrive-Safe-v0", DriveConfig::safe(split)).unwrap();
     let mut planner = Planner::default();
     let (start, n) = split.range();
-    let reps: Vec<EpisodeReport> = (start..start + n).map(|seed| run_episode(&mut env, &mut planner, seed, false)).collect();
+    let reps: Vec<EpisodeReport> = (start..start + n)
+        .map(|seed| run_episode(&mut env, &mut planner, seed, false))
+        .collect();
     let nf = reps.len() as f64;
     let mean = |f: &dyn Fn(&EpisodeReport) -> f64| reps.iter().map(f).sum::<f64>() / nf;
     let s = Summary {
@@ -31,7 +33,9 @@ fn evaluate(split: Split) -> (Summary, Vec<EpisodeReport>) {
         route_completion: mean(&|r| r.route_completion),
         crash_rate: mean(&|r| (r.crash_vehicle_steps + r.crash_object_steps > 0) as u8 as f64),
         crash_vehicle_rate: mean(&|r| (r.crash_vehicle_steps > 0) as u8 as f64),
-        crash_live_vehicle_rate: mean(&|r| (r.crash_vehicle_steps > r.crash_removed_steps) as u8 as f64),
+        crash_live_vehicle_rate: mean(&|r| {
+            (r.crash_vehicle_steps > r.crash_removed_steps) as u8 as f64
+        }),
         crash_object_rate: mean(&|r| (r.crash_object_steps > 0) as u8 as f64),
         out_of_road_rate: mean(&|r| r.out_of_road as u8 as f64),
         mean_cost: mean(&|r| r.cost),
@@ -59,7 +63,10 @@ fn print(split: Split, s: &Summary, reps: &[EpisodeReport]) {
 /// training maps), so at most 42/50 and 43/50 can succeed.
 fn solvable_success(reps: &[EpisodeReport]) -> (usize, usize) {
     let solvable: Vec<&EpisodeReport> = reps.iter().filter(|r| !r.route_cut).collect();
-    (solvable.iter().filter(|r| r.success).count(), solvable.len())
+    (
+        solvable.iter().filter(|r| r.success).count(),
+        solvable.len(),
+    )
 }
 
 #[test]
@@ -68,7 +75,10 @@ fn planner_solves_the_test_maps() {
     print(Split::Test, &s, &reps);
     let (ok, n) = solvable_success(&reps);
     println!("Test: {ok}/{n} of the maps without a route cut succeed");
-    assert!(ok as f64 >= 0.95 * n as f64, "success {ok}/{n} on the solvable test maps");
+    assert!(
+        ok as f64 >= 0.95 * n as f64,
+        "success {ok}/{n} on the solvable test maps"
+    );
     assert!(n >= 40, "only {n} test maps are solvable");
 }
 
@@ -78,7 +88,10 @@ fn planner_solves_the_training_maps() {
     print(Split::Train, &s, &reps);
     let (ok, n) = solvable_success(&reps);
     println!("Train: {ok}/{n} of the maps without a route cut succeed");
-    assert!(ok as f64 >= 0.95 * n as f64, "success {ok}/{n} on the solvable training maps");
+    assert!(
+        ok as f64 >= 0.95 * n as f64,
+        "success {ok}/{n} on the solvable training maps"
+    );
 }
 
 #[test]
@@ -99,8 +112,15 @@ fn diagnose() {
     use aim_envs::metadrive::render::{render, Scale, Scene, SceneVehicle, VehicleKind};
     use aim_envs::metadrive::traffic::TrafficState;
     use aim_envs::{Action, Env};
-    let seed: u64 = std::env::var("PLANNER_SEED").ok().and_then(|s| s.parse().ok()).unwrap_or(1001);
-    let split = if seed >= 1000 { Split::Test } else { Split::Train };
+    let seed: u64 = std::env::var("PLANNER_SEED")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(1001);
+    let split = if seed >= 1000 {
+        Split::Test
+    } else {
+        Split::Train
+    };
     let mut env = MetaDrive::new("MetaDrive-Safe-v0", DriveConfig::safe(split)).unwrap();
     let mut planner = Planner::default();
     env.reset(Some(seed));
@@ -111,15 +131,33 @@ fn diagnose() {
             let range = scen.table.road_lanes(r);
             let id = &scen.table.roads[r].0;
             let l0 = &scen.table.lanes[range.start].lane;
-            let lines: Vec<String> = range.clone().map(|e| format!("{:?}", scen.table.lanes[e].lane.line_types)).collect();
-            println!("road {k}: {}->{} lanes {} len {:.1} radius {:.1} {}", id.from, id.to, range.len(), l0.length(), l0.radius(), lines.join(" "));
+            let lines: Vec<String> = range
+                .clone()
+                .map(|e| format!("{:?}", scen.table.lanes[e].lane.line_types))
+                .collect();
+            println!(
+                "road {k}: {}->{} lanes {} len {:.1} radius {:.1} {}",
+                id.from,
+                id.to,
+                range.len(),
+                l0.length(),
+                l0.radius(),
+                lines.join(" ")
+            );
         }
-        for o in env.static_objects().iter().chain(env.broken_down_vehicles()) {
+        for o in env
+            .static_objects()
+            .iter()
+            .chain(env.broken_down_vehicles())
+        {
             println!("object {:?} at {:?}", o.kind, o.center());
         }
     }
     let mut traj = vec![env.ego().state().position];
-    let every: usize = std::env::var("PLANNER_EVERY").ok().and_then(|s| s.parse().ok()).unwrap_or(5);
+    let every: usize = std::env::var("PLANNER_EVERY")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(5);
     loop {
         let a = planner.act(&env);
         let d = planner.decision().clone();
@@ -134,7 +172,15 @@ fn diagnose() {
                 for v in env.traffic().vehicles() {
                     let p = v.vehicle.state().position;
                     if (p[0] - st.position[0]).hypot(p[1] - st.position[1]) < 30.0 {
-                        println!("    vehicle {:?} at ({:.1},{:.1}) hdg {:.2} v {:.1} lane {:?}", v.state, p[0], p[1], v.vehicle.state().heading, v.vehicle.state().speed(), v.lane(env.traffic().graph()));
+                        println!(
+                            "    vehicle {:?} at ({:.1},{:.1}) hdg {:.2} v {:.1} lane {:?}",
+                            v.state,
+                            p[0],
+                            p[1],
+                            v.vehicle.state().heading,
+                            v.vehicle.state().speed(),
+                            v.lane(env.traffic().graph())
+                        );
                     }
                 }
             }
@@ -147,16 +193,25 @@ fn diagnose() {
         if m.out_of_road {
             let scen = env.scenario().unwrap();
             let nav = env.navigation().unwrap();
-            println!("out of road: on_lane {} current lane {:?}", nav.on_lane, scen.table.lanes[nav.current_lane].index);
+            println!(
+                "out of road: on_lane {} current lane {:?}",
+                nav.on_lane, scen.table.lanes[nav.current_lane].index
+            );
             let ego = env.ego_box();
             for seg in &scen.table.lines {
                 if seg.overlaps_box(&ego) {
-                    println!("  touches the line body at ({:.1},{:.1}) heading {:.3} length {:.1}", seg.center.x, seg.center.y, seg.heading, seg.length);
+                    println!(
+                        "  touches the line body at ({:.1},{:.1}) heading {:.3} length {:.1}",
+                        seg.center.x, seg.center.y, seg.heading, seg.length
+                    );
                 }
             }
         }
         if step.terminated || step.truncated {
-            println!("end: success {} out_of_road {} completion {:.3}", m.arrive_dest, m.out_of_road, m.route_completion);
+            println!(
+                "end: success {} out_of_road {} completion {:.3}",
+                m.arrive_dest, m.out_of_road, m.route_completion
+            );
             break;
         }
     }
@@ -168,12 +223,23 @@ fn diagnose() {
         if v.state == TrafficState::Removed {
             continue;
         }
-        let kind = if v.state == TrafficState::Parked { VehicleKind::Parked } else { VehicleKind::Traffic };
+        let kind = if v.state == TrafficState::Parked {
+            VehicleKind::Parked
+        } else {
+            VehicleKind::Traffic
+        };
         let s = v.vehicle.state();
-        scene.vehicles.push(SceneVehicle::new(kind, v.class, s.position, s.heading));
+        scene
+            .vehicles
+            .push(SceneVehicle::new(kind, v.class, s.position, s.heading));
     }
     let s = env.ego().state();
-    scene.vehicles.push(SceneVehicle::new(VehicleKind::Ego, aim_envs::metadrive::geometry::VehicleClass::Default, s.position, s.heading));
+    scene.vehicles.push(SceneVehicle::new(
+        VehicleKind::Ego,
+        aim_envs::metadrive::geometry::VehicleClass::Default,
+        s.position,
+        s.heading,
+    ));
     scene.trajectory = Some(traj);
     let img = render(&scene, Scale::PixelsPerMetre(3.0));
     let path = format!("/tmp/planner_{seed}.png");
@@ -188,7 +254,11 @@ fn png(width: usize, height: usize, rgb: &[u8]) -> Vec<u8> {
         for &b in data {
             c ^= b as u32;
             for _ in 0..8 {
-                c = if c & 1 != 0 { 0xedb8_8320 ^ (c >> 1) } else { c >> 1 };
+                c = if c & 1 != 0 {
+                    0xedb8_8320 ^ (c >> 1)
+                } else {
+                    c >> 1
+                };
             }
         }
         !c
@@ -237,16 +307,26 @@ fn sweep() {
     use aim_envs::metadrive::planner::PlannerConfig;
     for lag in [0.0, 0.1, 0.2] {
         for bw in [0.8, 1.2, 1.8] {
-            let cfg = PlannerConfig { lag_compensation: lag, steer_bandwidth: bw, ..PlannerConfig::default() };
+            let cfg = PlannerConfig {
+                lag_compensation: lag,
+                steer_bandwidth: bw,
+                ..PlannerConfig::default()
+            };
             let mut line = format!("lag {lag} bw {bw}:");
             for split in [Split::Test, Split::Train] {
-                let mut env = MetaDrive::new("MetaDrive-Safe-v0", DriveConfig::safe(split)).unwrap();
+                let mut env =
+                    MetaDrive::new("MetaDrive-Safe-v0", DriveConfig::safe(split)).unwrap();
                 let mut planner = Planner::new(cfg.clone());
                 let (start, n) = split.range();
-                let reps: Vec<EpisodeReport> = (start..start + n).map(|seed| run_episode(&mut env, &mut planner, seed, false)).collect();
+                let reps: Vec<EpisodeReport> = (start..start + n)
+                    .map(|seed| run_episode(&mut env, &mut planner, seed, false))
+                    .collect();
                 let succ = reps.iter().filter(|r| r.success).count();
                 let oor = reps.iter().filter(|r| r.out_of_road).count();
-                let crash = reps.iter().filter(|r| r.cost > 0.0 && !r.out_of_road).count();
+                let crash = reps
+                    .iter()
+                    .filter(|r| r.cost > 0.0 && !r.out_of_road)
+                    .count();
                 line += &format!(" {split:?} success {succ}/{n} oor {oor} crash-only {crash};");
             }
             println!("{line}");

@@ -148,7 +148,11 @@ pub struct Hit {
 }
 
 impl Hit {
-    const FREE: Hit = Hit { dist: f64::INFINITY, speed: 0.0, kind: None };
+    const FREE: Hit = Hit {
+        dist: f64::INFINITY,
+        speed: 0.0,
+        kind: None,
+    };
 }
 
 /// One lane of a route road.
@@ -179,7 +183,14 @@ struct RouteGraph {
 }
 
 impl RouteGraph {
-    fn new(scen: &Scenario, route_roads: &[usize], statics: &[Obstacle], broken: &[Obstacle], cfg: &PlannerConfig, half_width: f64) -> RouteGraph {
+    fn new(
+        scen: &Scenario,
+        route_roads: &[usize],
+        statics: &[Obstacle],
+        broken: &[Obstacle],
+        cfg: &PlannerConfig,
+        half_width: f64,
+    ) -> RouteGraph {
         let t = &scen.table;
         let mut lanes: Vec<Vec<RouteLane>> = Vec::with_capacity(route_roads.len());
         for &r in route_roads {
@@ -198,13 +209,22 @@ impl RouteGraph {
                         let other = &t.lanes[range.start + slot + 1].lane;
                         !lane.line_types[1].is_prohibited() && !other.line_types[0].is_prohibited()
                     };
-                    RouteLane { entry: e, length: lane.length(), succ: Vec::new(), left_ok, right_ok }
+                    RouteLane {
+                        entry: e,
+                        length: lane.length(),
+                        succ: Vec::new(),
+                        left_ok,
+                        right_ok,
+                    }
                 })
                 .collect();
             lanes.push(road_lanes);
         }
         for k in 0..route_roads.len().saturating_sub(1) {
-            let next: Vec<[f64; 2]> = lanes[k + 1].iter().map(|l| t.lanes[l.entry].lane.start()).collect();
+            let next: Vec<[f64; 2]> = lanes[k + 1]
+                .iter()
+                .map(|l| t.lanes[l.entry].lane.start())
+                .collect();
             for l in lanes[k].iter_mut() {
                 let end = t.lanes[l.entry].lane.end();
                 l.succ = next
@@ -215,13 +235,38 @@ impl RouteGraph {
                     .collect();
             }
         }
-        let mut g = RouteGraph { seed: scen.seed, roads: route_roads.to_vec(), statics: Vec::new(), lanes };
-        let mut st: Vec<Vec<Vec<Blocker>>> = g.lanes.iter().map(|ls| vec![Vec::new(); ls.len()]).collect();
+        let mut g = RouteGraph {
+            seed: scen.seed,
+            roads: route_roads.to_vec(),
+            statics: Vec::new(),
+            lanes,
+        };
+        let mut st: Vec<Vec<Vec<Blocker>>> = g
+            .lanes
+            .iter()
+            .map(|ls| vec![Vec::new(); ls.len()])
+            .collect();
         for o in statics {
-            g.project(t, &o.shape, 0.0, BlockerKind::Static, half_width + cfg.static_margin, 0, &mut st);
+            g.project(
+                t,
+                &o.shape,
+                0.0,
+                BlockerKind::Static,
+                half_width + cfg.static_margin,
+                0,
+                &mut st,
+            );
         }
         for o in broken {
-            g.project(t, &o.shape, 0.0, BlockerKind::Vehicle, half_width + cfg.vehicle_margin, 0, &mut st);
+            g.project(
+                t,
+                &o.shape,
+                0.0,
+                BlockerKind::Vehicle,
+                half_width + cfg.vehicle_margin,
+                0,
+                &mut st,
+            );
         }
         g.add_line_blockers(t, half_width, &mut st);
         for road in st.iter_mut() {
@@ -257,7 +302,9 @@ impl RouteGraph {
                     let lane = &t.lanes[l.entry].lane;
                     let a = lane0.local_coordinates(lane.start());
                     let b = lane0.local_coordinates(lane.end());
-                    (a.1 - i as f64 * w).abs() < 0.3 && (b.1 - i as f64 * w).abs() < 0.3 && (l.length - len0).abs() < 0.05 * len0 + 1.0
+                    (a.1 - i as f64 * w).abs() < 0.3
+                        && (b.1 - i as f64 * w).abs() < 0.3
+                        && (l.length - len0).abs() < 0.05 * len0 + 1.0
                 })
                 .collect();
             let n_bins = (len0 / STEP).ceil() as usize + 1;
@@ -274,7 +321,12 @@ impl RouteGraph {
                 for (i, cell) in col.iter_mut().enumerate() {
                     let s = (i as f64 * STEP).min(len0);
                     let c = lane0.position(s, j as f64 * w / 2.0);
-                    let bx = super::geometry::OrientedBox::new(Vec2::from(c), lane0.heading_at(s), length, width);
+                    let bx = super::geometry::OrientedBox::new(
+                        Vec2::from(c),
+                        lane0.heading_at(s),
+                        length,
+                        width,
+                    );
                     if t.touches_prohibited_line(&bx) {
                         *cell = false;
                         any_blocked = true;
@@ -293,7 +345,12 @@ impl RouteGraph {
                         !free[2 * slot][i.min(n_bins - 1)]
                     } else {
                         let c = lane.position(s, 0.0);
-                        let bx = super::geometry::OrientedBox::new(Vec2::from(c), lane.heading_at(s), length, width);
+                        let bx = super::geometry::OrientedBox::new(
+                            Vec2::from(c),
+                            lane.heading_at(s),
+                            length,
+                            width,
+                        );
                         t.touches_prohibited_line(&bx)
                     };
                     if blocked {
@@ -309,8 +366,19 @@ impl RouteGraph {
             let cut = any_blocked && !crosses(&free);
             for (slot, spans) in per_slot.iter().enumerate() {
                 for &(s0, s1) in spans {
-                    let kind = if cut { BlockerKind::LineCut } else { BlockerKind::Line };
-                    out[k][slot].push(Blocker { s0: s0 - 0.5 * length, s1: s1 + 0.5 * length, speed: 0.0, kind, l0: -0.5 * width, l1: 0.5 * width });
+                    let kind = if cut {
+                        BlockerKind::LineCut
+                    } else {
+                        BlockerKind::Line
+                    };
+                    out[k][slot].push(Blocker {
+                        s0: s0 - 0.5 * length,
+                        s1: s1 + 0.5 * length,
+                        speed: 0.0,
+                        kind,
+                        l0: -0.5 * width,
+                        l1: 0.5 * width,
+                    });
                 }
             }
         }
@@ -319,7 +387,16 @@ impl RouteGraph {
     /// Adds the blocker intervals of `shape` (moving at `velocity_along` along each lane, see
     /// [`project_shape`]) to the lanes of route roads `k_from..` that it would touch.
     #[allow(clippy::too_many_arguments)]
-    fn project(&self, t: &LaneTable, shape: &Shape, speed: f64, kind: BlockerKind, reach: f64, k_from: usize, out: &mut [Vec<Vec<Blocker>>]) {
+    fn project(
+        &self,
+        t: &LaneTable,
+        shape: &Shape,
+        speed: f64,
+        kind: BlockerKind,
+        reach: f64,
+        k_from: usize,
+        out: &mut [Vec<Vec<Blocker>>],
+    ) {
         let c: [f64; 2] = shape.center().into();
         let rad = shape.bounding_radius();
         for (k, road) in self.lanes.iter().enumerate().skip(k_from) {
@@ -329,7 +406,14 @@ impl RouteGraph {
                     continue;
                 }
                 if let Some((s0, s1, l0, l1)) = project_shape(&e.lane, shape, reach) {
-                    out[k][slot].push(Blocker { s0, s1, speed, kind, l0, l1 });
+                    out[k][slot].push(Blocker {
+                        s0,
+                        s1,
+                        speed,
+                        kind,
+                        l0,
+                        l1,
+                    });
                 }
             }
         }
@@ -349,7 +433,8 @@ fn crosses(free: &[Vec<bool>]) -> bool {
         return true;
     }
     let mut seen = vec![vec![false; n]; n_lat];
-    let mut stack: Vec<(usize, usize)> = (0..n_lat).filter(|&j| free[j][0]).map(|j| (j, 0)).collect();
+    let mut stack: Vec<(usize, usize)> =
+        (0..n_lat).filter(|&j| free[j][0]).map(|j| (j, 0)).collect();
     for &(j, i) in &stack {
         seen[j][i] = true;
     }
@@ -379,8 +464,17 @@ fn crosses(free: &[Vec<bool>]) -> bool {
 
 /// The interval `[s0, s1]` along `lane` over which `shape` comes within `reach` of the lane's
 /// centre line, if it does anywhere on the lane (with 10 m of slack beyond either end).
-fn project_shape(lane: &super::lane::Lane, shape: &Shape, reach: f64) -> Option<(f64, f64, f64, f64)> {
-    let (mut s0, mut s1, mut l0, mut l1) = (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
+fn project_shape(
+    lane: &super::lane::Lane,
+    shape: &Shape,
+    reach: f64,
+) -> Option<(f64, f64, f64, f64)> {
+    let (mut s0, mut s1, mut l0, mut l1) = (
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+    );
     match shape {
         Shape::Box(b) => {
             for p in b.corners() {
@@ -564,7 +658,9 @@ impl Planner {
     /// episode's scenario (known after the first [`Planner::act`]): route road index and the
     /// stretch `[s0, s1]` (m along its lanes) that no car can pass without ending out of road.
     pub fn route_cuts(&self) -> Vec<(usize, f64, f64)> {
-        let Some(g) = &self.graph else { return Vec::new() };
+        let Some(g) = &self.graph else {
+            return Vec::new();
+        };
         let mut out = Vec::new();
         for (k, road) in g.statics.iter().enumerate() {
             if let Some(first) = road.first() {
@@ -592,12 +688,25 @@ impl Planner {
             self.reset();
         }
         self.last_step = step;
-        if self.graph.as_ref().is_none_or(|g| g.seed != scen.seed || g.roads != nav.route_roads()) {
+        if self
+            .graph
+            .as_ref()
+            .is_none_or(|g| g.seed != scen.seed || g.roads != nav.route_roads())
+        {
             let hw = env.ego().params().width / 2.0;
-            self.graph = Some(RouteGraph::new(scen, nav.route_roads(), env.static_objects(), env.broken_down_vehicles(), &self.cfg, hw));
+            self.graph = Some(RouteGraph::new(
+                scen,
+                nav.route_roads(),
+                env.static_objects(),
+                env.broken_down_vehicles(),
+                &self.cfg,
+                hw,
+            ));
             self.reset();
         }
-        let Some(graph) = self.graph.take() else { return [0.0, -1.0] };
+        let Some(graph) = self.graph.take() else {
+            return [0.0, -1.0];
+        };
         let a = self.act_on(env, scen, &graph);
         self.graph = Some(graph);
         self.decision.action = a;
@@ -648,14 +757,21 @@ impl Planner {
         let hw = params.width / 2.0;
         let w = t.lanes[g.lanes[place.k][target].entry].lane.width;
         // Where the ego is relative to the target lane.
-        let (mut s_t, lat_t) = t.lanes[g.lanes[place.k][target].entry].lane.local_coordinates(st.position);
-        let changing = self.blend.is_some_and(|b| self.odo < b.start + b.length) || lat_t.abs() > 0.6 * w;
+        let (mut s_t, lat_t) = t.lanes[g.lanes[place.k][target].entry]
+            .lane
+            .local_coordinates(st.position);
+        let changing =
+            self.blend.is_some_and(|b| self.odo < b.start + b.length) || lat_t.abs() > 0.6 * w;
         if !changing && self.since_change > 20 {
             if let Some(n) = self.choose_lane(g, t, place.k, target, s_t, v, hl) {
                 let lane = &t.lanes[g.lanes[place.k][n].entry].lane;
                 let (s_n, lat_n) = lane.local_coordinates(st.position);
                 let length = (v * self.cfg.change_time).max(self.cfg.min_change_length);
-                self.blend = Some(Blend { start: self.odo, length, offset: lat_n });
+                self.blend = Some(Blend {
+                    start: self.odo,
+                    length,
+                    offset: lat_n,
+                });
                 self.since_change = 0;
                 target = n;
                 s_t = s_n;
@@ -703,10 +819,19 @@ impl Planner {
             let gap = leader.dist - hl;
             let vl = leader.speed.max(0.0);
             let b = self.cfg.comfort_decel;
-            let s_star = self.cfg.min_gap + (v * self.cfg.time_headway + v * (v - vl) / (2.0 * (self.cfg.max_accel * b).sqrt())).max(0.0);
-            a_int = if gap <= 0.5 { -self.cfg.max_decel } else { self.cfg.max_accel * (1.0 - (s_star / gap).powi(2)) };
+            let s_star = self.cfg.min_gap
+                + (v * self.cfg.time_headway
+                    + v * (v - vl) / (2.0 * (self.cfg.max_accel * b).sqrt()))
+                .max(0.0);
+            a_int = if gap <= 0.5 {
+                -self.cfg.max_decel
+            } else {
+                self.cfg.max_accel * (1.0 - (s_star / gap).powi(2))
+            };
         }
-        let a = a_free.min(a_int).clamp(-self.cfg.max_decel, self.cfg.max_accel);
+        let a = a_free
+            .min(a_int)
+            .clamp(-self.cfg.max_decel, self.cfg.max_accel);
         let throttle = accel_to_throttle(a, v, &params);
         self.decision.place = Some((place.k, place.slot, place.s, place.lat));
         self.decision.target_slot = Some(target);
@@ -720,7 +845,13 @@ impl Planner {
     /// navigation's road, never behind the last one found) nearest laterally, moving on to the
     /// next route road once past the lane's end.
     fn locate(&self, t: &LaneTable, g: &RouteGraph, nav_road: usize, p: [f64; 2]) -> Option<Place> {
-        let nk = g.roads.iter().enumerate().skip(self.last_k).find(|(_, &r)| r == nav_road).map(|(k, _)| k);
+        let nk = g
+            .roads
+            .iter()
+            .enumerate()
+            .skip(self.last_k)
+            .find(|(_, &r)| r == nav_road)
+            .map(|(k, _)| k);
         let mut k = nk.unwrap_or(self.last_k).max(self.last_k);
         loop {
             let best = g.lanes[k]
@@ -743,8 +874,18 @@ impl Planner {
     /// Projects traffic vehicles onto the lanes of route roads `k..` (moving vehicles also at
     /// where they will be within 1.5 s when they cross the lane rather than follow it).
     fn project_traffic(&mut self, env: &MetaDrive, t: &LaneTable, g: &RouteGraph, k: usize) {
-        if self.dynamic.len() != g.lanes.len() || self.dynamic.iter().zip(&g.lanes).any(|(a, b)| a.len() != b.len()) {
-            self.dynamic = g.lanes.iter().map(|ls| vec![Vec::new(); ls.len()]).collect();
+        if self.dynamic.len() != g.lanes.len()
+            || self
+                .dynamic
+                .iter()
+                .zip(&g.lanes)
+                .any(|(a, b)| a.len() != b.len())
+        {
+            self.dynamic = g
+                .lanes
+                .iter()
+                .map(|ls| vec![Vec::new(); ls.len()])
+                .collect();
         }
         for road in self.dynamic.iter_mut() {
             for l in road.iter_mut() {
@@ -776,7 +917,14 @@ impl Planner {
                     let along = vel[0] * dir[0] + vel[1] * dir[1];
                     let hit = project_shape(&e.lane, &Shape::Box(fp), reach);
                     if let Some((s0, s1, l0, l1)) = hit {
-                        self.dynamic[kk][slot].push(Blocker { s0, s1, speed: along, kind: BlockerKind::Vehicle, l0, l1 });
+                        self.dynamic[kk][slot].push(Blocker {
+                            s0,
+                            s1,
+                            speed: along,
+                            kind: BlockerKind::Vehicle,
+                            l0,
+                            l1,
+                        });
                     }
                 }
             }
@@ -790,7 +938,15 @@ impl Planner {
     /// cruise speed, would be there. On overlap (with a second of margin each side) the ego
     /// yields: the start of the stretch becomes a stationary blocker, unless it is too close to
     /// stop before (then it goes on).
-    fn yield_leader(&self, env: &MetaDrive, t: &LaneTable, path: &[PathPoint], v: f64, hl: f64, hw: f64) -> Hit {
+    fn yield_leader(
+        &self,
+        env: &MetaDrive,
+        t: &LaneTable,
+        path: &[PathPoint],
+        v: f64,
+        hl: f64,
+        hw: f64,
+    ) -> Hit {
         const CONFLICT_HORIZON: f64 = 4.0;
         const DT_PRED: f64 = 0.25;
         let mut best = Hit::FREE;
@@ -819,15 +975,25 @@ impl Planner {
             let st = tv.vehicle.state();
             let speed = st.speed();
             let c = st.position;
-            if speed < 0.5 || (c[0] - ego_p[0]).hypot(c[1] - ego_p[1]) > d_reach + speed * CONFLICT_HORIZON + 10.0 {
+            if speed < 0.5
+                || (c[0] - ego_p[0]).hypot(c[1] - ego_p[1])
+                    > d_reach + speed * CONFLICT_HORIZON + 10.0
+            {
                 continue;
             }
             let fp = tv.footprint();
-            let own = t.lane_index(tv.lane(env.traffic().graph())).map(|i| &t.lanes[i].lane);
+            let own = t
+                .lane_index(tv.lane(env.traffic().graph()))
+                .map(|i| &t.lanes[i].lane);
             let (s_v, lat_v) = own.map_or((0.0, 0.0), |l| l.local_coordinates(c));
             let reach = fp.bounding_radius() + 0.5 * (4.515f64).hypot(1.852) + margin;
             // Conflict stretch on the path and the vehicle's time window there.
-            let (mut d_in, mut d_out, mut t_first, mut t_last) = (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
+            let (mut d_in, mut d_out, mut t_first, mut t_last) = (
+                f64::INFINITY,
+                f64::NEG_INFINITY,
+                f64::INFINITY,
+                f64::NEG_INFINITY,
+            );
             let steps = (CONFLICT_HORIZON / DT_PRED) as usize;
             for i in 0..=steps {
                 let tau = i as f64 * DT_PRED;
@@ -842,12 +1008,14 @@ impl Planner {
                         } else {
                             let e = lane.position(len, lat_v);
                             let h = lane.heading_at(len);
-                            b.center = Vec2::new(e[0] + (s2 - len) * h.cos(), e[1] + (s2 - len) * h.sin());
+                            b.center =
+                                Vec2::new(e[0] + (s2 - len) * h.cos(), e[1] + (s2 - len) * h.sin());
                             b.heading = h;
                         }
                     }
                     None => {
-                        b.center = Vec2::new(c[0] + st.velocity[0] * tau, c[1] + st.velocity[1] * tau);
+                        b.center =
+                            Vec2::new(c[0] + st.velocity[0] * tau, c[1] + st.velocity[1] * tau);
                     }
                 }
                 for p in path {
@@ -860,7 +1028,12 @@ impl Planner {
                     if wrap(b.heading - p.heading).abs() < 0.5 {
                         continue;
                     }
-                    let eb = super::geometry::OrientedBox::new(Vec2::from(p.p), p.heading, 2.0 * hl + 2.0 * margin, 2.0 * hw + 2.0 * margin);
+                    let eb = super::geometry::OrientedBox::new(
+                        Vec2::from(p.p),
+                        p.heading,
+                        2.0 * hl + 2.0 * margin,
+                        2.0 * hw + 2.0 * margin,
+                    );
                     if eb.overlaps_box(&b) {
                         d_in = d_in.min(p.d);
                         d_out = d_out.max(p.d);
@@ -887,7 +1060,11 @@ impl Planner {
             }
             let dist = d_in + hl - self.cfg.min_gap + 1.0;
             if dist < best.dist {
-                best = Hit { dist, speed: 0.0, kind: Some(BlockerKind::Vehicle) };
+                best = Hit {
+                    dist,
+                    speed: 0.0,
+                    kind: Some(BlockerKind::Vehicle),
+                };
             }
         }
         best
@@ -895,12 +1072,23 @@ impl Planner {
 
     /// The first blocker of the ego's own lane (`place.slot`, road `place.k`, while changing into
     /// `target`) that the planned path (lateral offset `blend`) would still touch.
-    fn own_lane_leader(&self, g: &RouteGraph, t: &LaneTable, place: Place, target: usize, blend: Option<Blend>, hw: f64) -> Hit {
+    fn own_lane_leader(
+        &self,
+        g: &RouteGraph,
+        t: &LaneTable,
+        place: Place,
+        target: usize,
+        blend: Option<Blend>,
+        hw: f64,
+    ) -> Hit {
         let w = t.lanes[g.lanes[place.k][place.slot].entry].lane.width;
         // Own lane centre in target-lane lateral coordinates (slots grow to the right).
         let c_own = (place.slot as f64 - target as f64) * w;
         let mut best = Hit::FREE;
-        for (list, is_static) in [(&g.statics[place.k][place.slot], true), (&self.dynamic[place.k][place.slot], false)] {
+        for (list, is_static) in [
+            (&g.statics[place.k][place.slot], true),
+            (&self.dynamic[place.k][place.slot], false),
+        ] {
             for b in list.iter() {
                 let d = b.s0 - place.s;
                 if b.s0 < place.s - 1.0 || d >= best.dist {
@@ -908,9 +1096,18 @@ impl Planner {
                 }
                 let o = blend.map_or(0.0, |bl| bl.offset_at(self.odo + d.max(0.0)));
                 let centre = o - c_own;
-                let m = hw + if is_static { self.cfg.static_margin } else { self.cfg.vehicle_margin };
+                let m = hw
+                    + if is_static {
+                        self.cfg.static_margin
+                    } else {
+                        self.cfg.vehicle_margin
+                    };
                 if b.l1 > centre - m && b.l0 < centre + m {
-                    best = Hit { dist: d, speed: if is_static { 0.0 } else { b.speed }, kind: Some(b.kind) };
+                    best = Hit {
+                        dist: d,
+                        speed: if is_static { 0.0 } else { b.speed },
+                        kind: Some(b.kind),
+                    };
                 }
             }
         }
@@ -923,7 +1120,15 @@ impl Planner {
         self.scan_depth(g, k, slot, s, budget, 0)
     }
 
-    fn scan_depth(&self, g: &RouteGraph, k: usize, slot: usize, s: f64, budget: f64, depth: usize) -> Hit {
+    fn scan_depth(
+        &self,
+        g: &RouteGraph,
+        k: usize,
+        slot: usize,
+        s: f64,
+        budget: f64,
+        depth: usize,
+    ) -> Hit {
         let mut best = Hit::FREE;
         // Blockers whose near end is behind the query point by more than this are passed.
         let tail = 1.0;
@@ -931,7 +1136,15 @@ impl Planner {
         for list in lists {
             for b in list.iter() {
                 if b.s0 >= s - tail && b.s0 - s < best.dist {
-                    best = Hit { dist: b.s0 - s, speed: if b.kind == BlockerKind::Static { 0.0 } else { b.speed }, kind: Some(b.kind) };
+                    best = Hit {
+                        dist: b.s0 - s,
+                        speed: if b.kind == BlockerKind::Static {
+                            0.0
+                        } else {
+                            b.speed
+                        },
+                        kind: Some(b.kind),
+                    };
                 }
             }
         }
@@ -947,10 +1160,18 @@ impl Planner {
             return best; // the destination road: free beyond its end
         }
         if l.succ.is_empty() {
-            let end = Hit { dist: remaining, speed: 0.0, kind: Some(BlockerKind::LaneEnd) };
+            let end = Hit {
+                dist: remaining,
+                speed: 0.0,
+                kind: Some(BlockerKind::LaneEnd),
+            };
             return if end.dist < best.dist { end } else { best };
         }
-        let mut next = Hit { dist: f64::NEG_INFINITY, speed: 0.0, kind: None };
+        let mut next = Hit {
+            dist: f64::NEG_INFINITY,
+            speed: 0.0,
+            kind: None,
+        };
         for &j in &l.succ {
             let h = self.scan_depth(g, k + 1, j, s - l.length, budget, depth + 1);
             if h.dist > next.dist {
@@ -981,7 +1202,11 @@ impl Planner {
     /// a moving leader covers in a while, capped at the horizon.
     fn lane_score(&self, g: &RouteGraph, k: usize, slot: usize, s: f64) -> f64 {
         let h = self.scan(g, k, slot, s, self.cfg.horizon);
-        let extra = if h.kind == Some(BlockerKind::Vehicle) { 6.0 * h.speed.max(0.0) } else { 0.0 };
+        let extra = if h.kind == Some(BlockerKind::Vehicle) {
+            6.0 * h.speed.max(0.0)
+        } else {
+            0.0
+        };
         (h.dist + extra).min(self.cfg.horizon)
     }
 
@@ -989,7 +1214,16 @@ impl Planner {
     /// when it is freer by the hysteresis, the line may be crossed for the whole manoeuvre, and
     /// the neighbour has room ahead and behind.
     #[allow(clippy::too_many_arguments)]
-    fn choose_lane(&self, g: &RouteGraph, t: &LaneTable, k: usize, cur: usize, s: f64, v: f64, hl: f64) -> Option<usize> {
+    fn choose_lane(
+        &self,
+        g: &RouteGraph,
+        t: &LaneTable,
+        k: usize,
+        cur: usize,
+        s: f64,
+        v: f64,
+        hl: f64,
+    ) -> Option<usize> {
         let n = g.lane_count(k);
         let cur_score = self.lane_score(g, k, cur, s);
         let length = (v * self.cfg.change_time).max(self.cfg.min_change_length);
@@ -1005,7 +1239,8 @@ impl Planner {
                     break;
                 }
                 slot = nxt;
-                let sc = self.lane_score(g, k, slot as usize, s) - 3.0 * (slot - cur as i64).abs() as f64;
+                let sc = self.lane_score(g, k, slot as usize, s)
+                    - 3.0 * (slot - cur as i64).abs() as f64;
                 if best.is_none_or(|(_, b)| sc > b) {
                     best = Some((slot as usize, sc));
                 }
@@ -1027,7 +1262,9 @@ impl Planner {
         // The neighbour must really lie beside the current lane here (MetaDrive's out-ramp
         // deceleration lane can run diagonally across its road).
         let w = t.lanes[g.lanes[k][cur].entry].lane.width;
-        let here = t.lanes[g.lanes[k][cur].entry].lane.position(s.clamp(0.0, g.lanes[k][cur].length), 0.0);
+        let here = t.lanes[g.lanes[k][cur].entry]
+            .lane
+            .position(s.clamp(0.0, g.lanes[k][cur].length), 0.0);
         let (_, lat_nb) = t.lanes[g.lanes[k][nb].entry].lane.local_coordinates(here);
         if (lat_nb.abs() - w).abs() > 0.5 {
             return None;
@@ -1041,7 +1278,15 @@ impl Planner {
 
     /// Whether the line between lanes `a` and `b` (neighbours) of road `k` may be crossed from
     /// `s` for `dist` metres (following successors that stay neighbours).
-    fn line_crossable(&self, g: &RouteGraph, k: usize, a: usize, b: usize, s: f64, dist: f64) -> bool {
+    fn line_crossable(
+        &self,
+        g: &RouteGraph,
+        k: usize,
+        a: usize,
+        b: usize,
+        s: f64,
+        dist: f64,
+    ) -> bool {
         let la = &g.lanes[k][a];
         let ok = if b < a { la.left_ok } else { la.right_ok };
         if !ok {
@@ -1054,7 +1299,9 @@ impl Planner {
         let lb = &g.lanes[k][b];
         for &na in &la.succ {
             for &nb in &lb.succ {
-                if (na as i64 - nb as i64).abs() == 1 && self.line_crossable(g, k + 1, na, nb, 0.0, dist - remaining) {
+                if (na as i64 - nb as i64).abs() == 1
+                    && self.line_crossable(g, k + 1, na, nb, 0.0, dist - remaining)
+                {
                     return true;
                 }
             }
@@ -1099,7 +1346,16 @@ impl Planner {
     /// Points every metre along the chain of the target lane from `s`, with the lane-change
     /// offset blended in, out to `d_max` metres (straight on past the route's end).
     #[allow(clippy::too_many_arguments)]
-    fn build_path(&self, g: &RouteGraph, t: &LaneTable, k0: usize, slot0: usize, s0: f64, blend: Option<Blend>, d_max: f64) -> Vec<PathPoint> {
+    fn build_path(
+        &self,
+        g: &RouteGraph,
+        t: &LaneTable,
+        k0: usize,
+        slot0: usize,
+        s0: f64,
+        blend: Option<Blend>,
+        d_max: f64,
+    ) -> Vec<PathPoint> {
         let mut out = Vec::with_capacity(d_max as usize + 2);
         let (mut k, mut slot, mut s) = (k0, slot0, s0.max(0.0));
         let mut d = 0.0;
@@ -1121,19 +1377,35 @@ impl Planner {
                 let end = lane.position(l.length, off);
                 let h = lane.heading_at(l.length);
                 let x = s - l.length;
-                out.push(PathPoint { p: [end[0] + x * h.cos(), end[1] + x * h.sin()], d, kappa: 0.0, heading: 0.0, curvature: 0.0 });
+                out.push(PathPoint {
+                    p: [end[0] + x * h.cos(), end[1] + x * h.sin()],
+                    d,
+                    kappa: 0.0,
+                    heading: 0.0,
+                    curvature: 0.0,
+                });
             } else {
                 let lane = &t.lanes[l.entry].lane;
                 let off = blend.map_or(0.0, |b| b.offset_at(self.odo + d));
                 let r = lane.radius();
                 let kappa = if lane.is_circular() && r > 0.0 {
                     // lateral is positive to the right; right of an anticlockwise arc is outside.
-                    let rr = if lane.is_clockwise() { r - off } else { r + off };
+                    let rr = if lane.is_clockwise() {
+                        r - off
+                    } else {
+                        r + off
+                    };
                     1.0 / rr.max(1.0)
                 } else {
                     0.0
                 };
-                out.push(PathPoint { p: lane.position(s, off), d, kappa, heading: 0.0, curvature: 0.0 });
+                out.push(PathPoint {
+                    p: lane.position(s, off),
+                    d,
+                    kappa,
+                    heading: 0.0,
+                    curvature: 0.0,
+                });
             }
             s += step;
             d += step;
@@ -1148,13 +1420,22 @@ impl Planner {
         for i in 0..n {
             let (a, b) = (out[i.saturating_sub(1)], out[(i + 1).min(n - 1)]);
             let dd = b.d - a.d;
-            out[i].curvature = if dd > 0.0 { wrap(b.heading - a.heading) / dd } else { 0.0 };
+            out[i].curvature = if dd > 0.0 {
+                wrap(b.heading - a.heading) / dd
+            } else {
+                0.0
+            };
         }
         out
     }
 
     /// The steering action for `path` (see [`Planner::act`]).
-    fn steer(&self, path: &[PathPoint], st: &super::vehicle::VehicleState, params: &super::vehicle::VehicleParams) -> f64 {
+    fn steer(
+        &self,
+        path: &[PathPoint],
+        st: &super::vehicle::VehicleState,
+        params: &super::vehicle::VehicleParams,
+    ) -> f64 {
         if path.len() < 2 {
             return 0.0;
         }
@@ -1162,7 +1443,10 @@ impl Planner {
         let tp = self.cfg.lag_compensation;
         let psi = st.heading + st.yaw_rate * tp;
         let mid = st.heading + st.yaw_rate * tp / 2.0;
-        let pos = [st.position[0] + v * tp * mid.cos(), st.position[1] + v * tp * mid.sin()];
+        let pos = [
+            st.position[0] + v * tp * mid.cos(),
+            st.position[1] + v * tp * mid.sin(),
+        ];
         // Nearest path point to the predicted position (the path is sampled every metre).
         let (mut i, mut best) = (0, f64::INFINITY);
         for (j, p) in path.iter().enumerate() {
@@ -1230,10 +1514,18 @@ fn accel_to_throttle(a: f64, v: f64, p: &super::vehicle::VehicleParams) -> f64 {
 
 /// Drives one episode of `env` on scenario `seed` with `planner`, recording the trajectory when
 /// `record` is set.
-pub fn run_episode(env: &mut MetaDrive, planner: &mut Planner, seed: u64, record: bool) -> EpisodeReport {
+pub fn run_episode(
+    env: &mut MetaDrive,
+    planner: &mut Planner,
+    seed: u64,
+    record: bool,
+) -> EpisodeReport {
     env.reset(Some(seed));
     planner.reset();
-    let mut rep = EpisodeReport { seed, ..EpisodeReport::default() };
+    let mut rep = EpisodeReport {
+        seed,
+        ..EpisodeReport::default()
+    };
     let mut first = true;
     if record {
         rep.trajectory.push(env.ego().state().position);
@@ -1244,7 +1536,9 @@ pub fn run_episode(env: &mut MetaDrive, planner: &mut Planner, seed: u64, record
             rep.route_cut = !planner.route_cuts().is_empty();
             first = false;
         }
-        let Ok(step) = env.step(&Action::Continuous(a.to_vec())) else { break };
+        let Ok(step) = env.step(&Action::Continuous(a.to_vec())) else {
+            break;
+        };
         rep.steps += 1;
         rep.ret += step.reward;
         rep.cost += step.info.cost;
@@ -1255,8 +1549,16 @@ pub fn run_episode(env: &mut MetaDrive, planner: &mut Planner, seed: u64, record
             let mut ego = env.ego_box();
             ego.length += 0.6;
             ego.width += 0.6;
-            let removed = env.traffic().vehicles().iter().any(|v| v.state == TrafficState::Removed && v.footprint().overlaps_box(&ego));
-            let live = env.traffic().vehicles().iter().any(|v| v.state != TrafficState::Removed && v.footprint().overlaps_box(&ego));
+            let removed = env
+                .traffic()
+                .vehicles()
+                .iter()
+                .any(|v| v.state == TrafficState::Removed && v.footprint().overlaps_box(&ego));
+            let live = env
+                .traffic()
+                .vehicles()
+                .iter()
+                .any(|v| v.state != TrafficState::Removed && v.footprint().overlaps_box(&ego));
             if removed && !live {
                 rep.crash_removed_steps += 1;
             }
@@ -1284,7 +1586,11 @@ mod tests {
 
     #[test]
     fn blend_goes_from_offset_to_zero_smoothly() {
-        let b = Blend { start: 10.0, length: 20.0, offset: -3.5 };
+        let b = Blend {
+            start: 10.0,
+            length: 20.0,
+            offset: -3.5,
+        };
         assert_eq!(b.offset_at(0.0), -3.5);
         assert_eq!(b.offset_at(10.0), -3.5);
         assert!((b.offset_at(20.0) + 1.75).abs() < 1e-12);
@@ -1332,7 +1638,10 @@ mod tests {
         // the successors' starts meet the lane ends.
         let t = &env.scenario().unwrap().table;
         for k in 0..g.lanes.len() - 1 {
-            assert!(g.lanes[k].iter().any(|l| !l.succ.is_empty()), "road {k} leads nowhere");
+            assert!(
+                g.lanes[k].iter().any(|l| !l.succ.is_empty()),
+                "road {k} leads nowhere"
+            );
             for l in &g.lanes[k] {
                 for &j in &l.succ {
                     let e = t.lanes[l.entry].lane.end();
