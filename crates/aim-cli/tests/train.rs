@@ -131,7 +131,7 @@ fn sweep_runs_every_pair_skips_finished_ones_and_refuses_to_mix() {
     let o = aim(&args);
     assert!(o.status.success(), "{}", text(&o.stderr));
     let md = std::fs::read_to_string(out.join("table.md")).unwrap();
-    assert!(md.contains("| expert | 1.00") && md.contains("| aim |") && md.contains("| bc |"), "{md}");
+    assert!(md.contains("| expert (bfs) | 1.00") && md.contains("| aim |") && md.contains("| bc |"), "{md}");
     let csv = std::fs::read_to_string(out.join("table.csv")).unwrap();
     assert_eq!(csv.lines().count(), 4, "{csv}");
     for m in ["aim", "bc"] {

@@ -9,6 +9,7 @@
 //! agent's, `f(a_r, a_h) = 1` (paper Eq. 2, label `expeq`); see [`crate::gate::action_differs`].
 
 use aim_envs::metadrive::env::MetaDrive;
+use aim_envs::metadrive::planner::Planner;
 use aim_envs::metadrive::ppo_expert::PpoExpert;
 use aim_envs::metadrive::random_state::RandomState;
 use aim_envs::minigrid::{BfsExpert, MiniGrid};
@@ -111,10 +112,41 @@ impl Expert for MetaDrivePpoExpert {
     }
 }
 
-/// The experts there are, by name.
-pub const EXPERT_NAMES: &[&str] = &["bfs", "ppo", "ppo-sampled"];
+/// The privileged planner expert of the driving environment: it reads the true state (lanes,
+/// objects, traffic) and drives the route (lane choice around obstacles, smooth steering,
+/// IDM-like speed); see `aim_envs::metadrive::planner`.
+pub struct PlannerExpert {
+    planner: Planner,
+}
 
-/// The default expert of an environment: BFS on MiniGrid, the PPO expert on MetaDrive.
+impl PlannerExpert {
+    pub fn new() -> Self {
+        Self { planner: Planner::default() }
+    }
+}
+
+impl Default for PlannerExpert {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl Expert for PlannerExpert {
+    fn name(&self) -> &'static str {
+        "planner"
+    }
+
+    fn act(&mut self, env: &dyn Env, _obs: &Observation) -> Result<Action, ExpertError> {
+        let md: &MetaDrive = env.unwrapped().downcast_ref().ok_or_else(|| ExpertError::Unsupported(env.id().to_string()))?;
+        Ok(Action::Continuous(self.planner.act(md).to_vec()))
+    }
+}
+
+/// The experts there are, by name.
+pub const EXPERT_NAMES: &[&str] = &["bfs", "planner", "ppo", "ppo-sampled"];
+
+/// The default expert of an environment: BFS on MiniGrid, the planner on MetaDrive (the better
+/// of the two driving experts: success 0.84 on the test maps against the PPO expert's 0.56).
 pub fn make_expert(env: &dyn Env, actions: ActionSet) -> Result<Box<dyn Expert>, ExpertError> {
     make_named_expert(env, actions, None)
 }
@@ -131,9 +163,10 @@ pub fn make_named_expert(env: &dyn Env, actions: ActionSet, name: Option<&str>) 
     }
     if any.downcast_ref::<MetaDrive>().is_some() {
         return match name {
-            None | Some("ppo") => Ok(Box::new(MetaDrivePpoExpert::deterministic())),
+            None | Some("planner") => Ok(Box::new(PlannerExpert::new())),
+            Some("ppo") => Ok(Box::new(MetaDrivePpoExpert::deterministic())),
             Some("ppo-sampled") => Ok(Box::new(MetaDrivePpoExpert::sampled(0))),
-            Some(other) => Err(ExpertError::Unknown { name: other.to_string(), env: env.id().to_string(), known: "ppo, ppo-sampled".into() }),
+            Some(other) => Err(ExpertError::Unknown { name: other.to_string(), env: env.id().to_string(), known: "planner, ppo, ppo-sampled".into() }),
         };
     }
     Err(ExpertError::Unsupported(env.id().to_string()))

@@ -177,7 +177,7 @@ pub fn run(args: SweepArgs) -> anyhow::Result<ExitCode> {
         let text = std::fs::read_to_string(&p).with_context(|| format!("cannot read `{}`", p.display()))?;
         summaries.push(serde_json::from_str::<Summary>(&text).with_context(|| format!("`{}`", p.display()))?);
     }
-    let expert = expert_row(&spec.env)?;
+    let expert = expert_row(&spec)?;
     let (md, csv) = tables(&spec, &summaries, expert);
     crate::output::write_atomic(&args.out.join("table.md"), md.as_bytes())?;
     crate::output::write_atomic(&args.out.join("table.csv"), csv.as_bytes())?;
@@ -186,10 +186,29 @@ pub fn run(args: SweepArgs) -> anyhow::Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
-/// The expert's own success and return on the evaluation seeds (0..50).
-fn expert_row(env_id: &str) -> anyhow::Result<(f64, f64)> {
-    let r = super::expert::evaluate_expert(env_id, &aim_envs::registry::MakeOptions::default(), None, 50, 0)?;
-    Ok((r.success_rate, r.mean_return))
+/// The expert's own figures on the runs' evaluation episodes (seeds 0..50; on MetaDrive the 50
+/// maps of the evaluation split, test by default).
+struct ExpertFigures {
+    name: &'static str,
+    success: f64,
+    ret: f64,
+    route: Option<f64>,
+}
+
+fn expert_row(spec: &SweepSpec) -> anyhow::Result<ExpertFigures> {
+    let (mut name, mut options) = (None, aim_envs::registry::MakeOptions::default());
+    if let Some(text) = &spec.config {
+        let cfg: toml::Value = toml::from_str(text).context("the shared config")?;
+        name = cfg.get("expert").and_then(|v| v.as_str()).map(str::to_string);
+        if let Some(split) = cfg.get("eval_split").and_then(|v| v.as_str()) {
+            options.split = Some(split.parse().map_err(|e: String| anyhow::anyhow!(e))?);
+        }
+    }
+    if aim_envs::registry::METADRIVE_IDS.contains(&spec.env.as_str()) && spec.env != "MetaDrive-Toy-v0" {
+        options.split.get_or_insert(aim_envs::metadrive::env::Split::Test);
+    }
+    let r = super::expert::evaluate_expert(&spec.env, &options, name.as_deref(), 50, 0)?;
+    Ok(ExpertFigures { name: r.expert, success: r.success_rate, ret: r.mean_return, route: r.route_completion })
 }
 
 fn mean_sd(v: &[f64]) -> (f64, f64) {
@@ -199,20 +218,25 @@ fn mean_sd(v: &[f64]) -> (f64, f64) {
     (m, var.sqrt())
 }
 
-/// The paper's table layout (Tables 2 and 3): per method, mean ± standard deviation over seeds.
-fn tables(spec: &SweepSpec, runs: &[Summary], expert: (f64, f64)) -> (String, String) {
+/// The paper's table layout (Tables 2 and 3): per method, mean ± standard deviation over seeds;
+/// route completion columns where the environment has it (MetaDrive).
+fn tables(spec: &SweepSpec, runs: &[Summary], expert: ExpertFigures) -> (String, String) {
+    let driving = expert.route.is_some() || runs.iter().any(|r| r.best.route_completion.is_some());
+    let (rc_head, rc_rule) = if driving { (" best route completion | last route completion |", "---|---|") } else { ("", "") };
     let mut md = format!(
         "{} — {} seeds ({:?}), budget {} expert-involved steps; mean ± sd over seeds\n\n\
-         | method | best success | best return | last success | last return | expert data (rate) | total data |\n\
-         |---|---|---|---|---|---|---|\n",
+         | method | best success | best return | last success | last return |{rc_head} expert data (rate) | total data |\n\
+         |---|---|---|---|---|{rc_rule}---|---|\n",
         spec.env,
         spec.seeds.len(),
         spec.seeds,
         spec.budget
     );
-    md.push_str(&format!("| expert | {:.2} | {:.3} | - | - | - | - |\n", expert.0, expert.1));
-    let mut csv = String::from("method,seeds,best_success_mean,best_success_sd,best_return_mean,best_return_sd,last_success_mean,last_success_sd,last_return_mean,last_return_sd,expert_data_mean,expert_data_sd,intervention_rate_mean,total_data_mean,total_data_sd\n");
-    csv.push_str(&format!("expert,,{},,{},,,,,,,,,,\n", expert.0, expert.1));
+    let rc_expert = expert.route.map(|r| format!(" {r:.2} | - |")).unwrap_or_else(|| if driving { " - | - |".into() } else { String::new() });
+    md.push_str(&format!("| expert ({}) | {:.2} | {:.3} | - | - |{rc_expert} - | - |\n", expert.name, expert.success, expert.ret));
+    let mut csv = String::from("method,seeds,best_success_mean,best_success_sd,best_return_mean,best_return_sd,last_success_mean,last_success_sd,last_return_mean,last_return_sd,best_route_completion_mean,best_route_completion_sd,last_route_completion_mean,last_route_completion_sd,expert_data_mean,expert_data_sd,intervention_rate_mean,total_data_mean,total_data_sd\n");
+    let o = |v: Option<f64>| v.map(|x| x.to_string()).unwrap_or_default();
+    csv.push_str(&format!("expert,,{},,{},,,,,,{},,,,,,,,\n", expert.success, expert.ret, o(expert.route)));
     for m in &spec.methods {
         let rs: Vec<&Summary> = runs.iter().filter(|r| &r.method == m).collect();
         let col = |f: &dyn Fn(&Summary) -> f64| mean_sd(&rs.iter().map(|r| f(r)).collect::<Vec<_>>());
@@ -220,16 +244,20 @@ fn tables(spec: &SweepSpec, runs: &[Summary], expert: (f64, f64)) -> (String, St
         let br = col(&|r| r.best.mean_return);
         let ls = col(&|r| r.last.success_rate);
         let lr = col(&|r| r.last.mean_return);
+        let brc = col(&|r| r.best.route_completion.unwrap_or(f64::NAN));
+        let lrc = col(&|r| r.last.route_completion.unwrap_or(f64::NAN));
         let ed = col(&|r| r.expert_data as f64);
         let ir = col(&|r| r.intervention_rate);
         let td = col(&|r| r.total_steps as f64);
+        let rc = if driving { format!(" {:.2} ± {:.2} | {:.2} ± {:.2} |", brc.0, brc.1, lrc.0, lrc.1) } else { String::new() };
         md.push_str(&format!(
-            "| {m} | {:.2} ± {:.2} | {:.3} ± {:.3} | {:.2} ± {:.2} | {:.3} ± {:.3} | {:.2}K ({:.2}) | {:.2}K |\n",
+            "| {m} | {:.2} ± {:.2} | {:.3} ± {:.3} | {:.2} ± {:.2} | {:.3} ± {:.3} |{rc} {:.2}K ({:.2}) | {:.2}K |\n",
             bs.0, bs.1, br.0, br.1, ls.0, ls.1, lr.0, lr.1, ed.0 / 1000.0, ir.0, td.0 / 1000.0
         ));
+        let f = |x: f64| if x.is_nan() { String::new() } else { x.to_string() };
         csv.push_str(&format!(
-            "{m},{},{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
-            rs.len(), bs.0, bs.1, br.0, br.1, ls.0, ls.1, lr.0, lr.1, ed.0, ed.1, ir.0, td.0, td.1
+            "{m},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
+            rs.len(), bs.0, bs.1, br.0, br.1, ls.0, ls.1, lr.0, lr.1, f(brc.0), f(brc.1), f(lrc.0), f(lrc.1), ed.0, ed.1, ir.0, td.0, td.1
         ));
     }
     (md, csv)

@@ -478,6 +478,9 @@ impl MetaDrive {
         let ego_box = self.ego_box();
         let ego_mass = self.ego.params().mass;
         for v in self.traffic.vehicles_mut() {
+            if v.state == super::traffic::TrafficState::Removed {
+                continue; // gone from the map (left every lane)
+            }
             let b = v.footprint();
             if ego_box.overlaps_box(&b) {
                 crashed = true;
