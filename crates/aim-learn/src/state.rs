@@ -63,6 +63,7 @@ impl Tensors {
         self.f32(format!("{prefix}.next_obs"), n, &b.next_obs);
         self.f32(format!("{prefix}.agent_actions"), n, &b.agent_actions);
         self.u8(format!("{prefix}.terminated"), b.terminated.iter().map(|&t| t as u8).collect());
+        self.u8(format!("{prefix}.takeover_start"), b.takeover_start.iter().map(|&t| t as u8).collect());
     }
     fn serialize(self, metadata: HashMap<String, String>) -> Vec<u8> {
         let bytes: Vec<Vec<u8>> = self
@@ -145,7 +146,12 @@ pub fn load(run: &mut Run, dir: &Path) -> Result<(), TrainError> {
         b.agent_actions = f32s(&format!("{prefix}.agent_actions"))?;
         b.terminated = u8s(&format!("{prefix}.terminated"))?.into_iter().map(|x| x != 0).collect();
         let n = b.terminated.len();
-        if b.obs.len() != n * b.obs_dim || b.next_obs.len() != n * b.obs_dim || b.actions.len() != n * b.act_dim || b.agent_actions.len() != n * b.act_dim {
+        // States saved before the column existed: no method then read it.
+        b.takeover_start = match st.tensor(&format!("{prefix}.takeover_start")) {
+            Ok(v) => v.data().iter().map(|&x| x != 0).collect(),
+            Err(_) => vec![false; n],
+        };
+        if b.takeover_start.len() != n || b.obs.len() != n * b.obs_dim || b.next_obs.len() != n * b.obs_dim || b.actions.len() != n * b.act_dim || b.agent_actions.len() != n * b.act_dim {
             return Err(bad(format!("buffer `{prefix}` has the wrong shape for this environment")));
         }
         Ok(())

@@ -30,9 +30,11 @@ use aim_envs::rng::{splitmix64, Pcg64, Pcg64State};
 use aim_envs::Env;
 
 use crate::agent::{encode_obs, Policy, QNet, Spaces};
-use crate::algo::aim::{Aim, AimConfig};
+use crate::algo::aim::{Aim, AimConfig, Objective};
+use crate::algo::aim_reward::aim_reward;
 use crate::algo::bc::Bc;
 use crate::algo::hg_dagger::HgDagger;
+use crate::algo::pvp::{Pvp, PvpActor, PvpConfig};
 use crate::algo::{Learner, Losses, Method, METHODS};
 use crate::buffer::{Buffer, Transition};
 use crate::eval::{evaluate, EvalResult};
@@ -50,7 +52,7 @@ pub const TRAIN_SEED_STRIDE: u64 = 1_000_000;
 pub struct TrainConfig {
     /// Environment id (`MiniGrid-MultiRoom-N6-S6-v0`).
     pub env: String,
-    /// `aim`, `bc` or `hg-dagger`.
+    /// One of [`METHODS`].
     pub method: String,
     /// Seed of the run: networks, minibatches, training episodes.
     #[serde(default)]
@@ -101,9 +103,12 @@ pub struct TrainConfig {
     /// episode k runs test map 1000 + k).
     #[serde(default)]
     pub eval_split: Option<Split>,
-    /// AIM's options.
+    /// AIM's options (also those of its ablations `aim-no-td` and `aim-reward`).
     #[serde(default)]
     pub aim: AimConfig,
+    /// PVP's options.
+    #[serde(default)]
+    pub pvp: PvpConfig,
 }
 
 fn default_budget() -> u64 {
@@ -146,6 +151,13 @@ impl TrainConfig {
         self.batch_size.get_or_insert(if grid { 200 } else { 1024 });
         self.grad_steps.get_or_insert(if grid { 32 } else { 1 });
         self.max_total_steps.get_or_insert(self.budget.saturating_mul(5));
+        if self.method == "aim-no-td" {
+            // The ablation "AIM - no TD" (paper Table 4): J_TD = 0.
+            self.aim.td = false;
+        }
+        if self.method == "pvp" && self.pvp.actor == PvpActor::QGreedy && !spaces.discrete() {
+            return Err(TrainError::Config("`pvp.actor`: `q-greedy` needs discrete actions (the TD3-style actor of continuous PVP is not implemented)".into()));
+        }
         self.validate()?;
         Ok(self)
     }
@@ -193,6 +205,9 @@ impl TrainConfig {
         }
         if !(0.0..=1.0).contains(&self.aim.gamma) || !(0.0..=1.0).contains(&self.aim.tau) {
             return bad("aim.gamma / aim.tau", "must lie in [0, 1]".into());
+        }
+        if !(0.0..=1.0).contains(&self.pvp.gamma) || !(0.0..=1.0).contains(&self.pvp.tau) {
+            return bad("pvp.gamma / pvp.tau", "must lie in [0, 1]".into());
         }
         if self.aim.warmup_steps == Some(0) {
             return bad("aim.warmup_steps", "must be at least 1".into());
@@ -393,9 +408,11 @@ fn make_method(cfg: &TrainConfig, spaces: &Spaces, seed: u64) -> Box<dyn Method>
     match cfg.method.as_str() {
         "bc" => Box::new(Bc),
         "hg-dagger" => Box::new(HgDagger { expert_eps: cfg.expert_eps as f32 }),
-        "aim" => {
-            Box::new(Aim::new(cfg.aim.clone(), cfg.expert_eps as f32, QNet::new(spaces, cfg.lr as f32, seed)))
-        }
+        "aim" => Box::new(Aim::new(cfg.aim.clone(), cfg.expert_eps as f32, QNet::new(spaces, cfg.lr as f32, seed))),
+        // AIM with `aim.td = false`, set by `TrainConfig::resolve`.
+        "aim-no-td" => Box::new(Aim::new(cfg.aim.clone(), cfg.expert_eps as f32, QNet::new(spaces, cfg.lr as f32, seed)).variant("aim-no-td", Objective::Labels)),
+        "aim-reward" => Box::new(aim_reward(cfg.aim.clone(), cfg.expert_eps as f32, QNet::new(spaces, cfg.lr as f32, seed))),
+        "pvp" => Box::new(Pvp::new(cfg.pvp.clone(), cfg.expert_eps as f32, QNet::new(spaces, cfg.lr as f32, seed))),
         other => unreachable!("validated method {other}"),
     }
 }
@@ -476,7 +493,8 @@ impl Run {
                 let s_next = encode_obs(&step.obs);
                 let t = Transition { obs: s, action: a.clone(), next_obs: s_next.clone(), terminated: step.terminated, agent_action: a_r.clone() };
                 if control.expert_acts {
-                    self.learner.human.push(&t);
+                    // A takeover starts where the previous step of the episode was the agent's.
+                    self.learner.human.push_step(&t, !prev_expert);
                 } else {
                     self.learner.novice.push(&t);
                 }
@@ -754,7 +772,7 @@ mod tests {
 
     #[test]
     fn an_interrupted_run_resumes_to_the_same_result() {
-        for method in ["aim", "hg-dagger"] {
+        for method in ["aim", "hg-dagger", "pvp"] {
             let whole = tempfile::tempdir().unwrap();
             let full = start(tiny(method, 1), &whole.path().join("r"), &mut |_| true).unwrap();
             let cut = tempfile::tempdir().unwrap();
@@ -768,6 +786,44 @@ mod tests {
             let b: Vec<MetricsRow> = without_wall(read_rows(&dir));
             assert_eq!(a, b, "{method}");
         }
+    }
+
+    #[test]
+    fn pvp_runs_are_deterministic_over_a_few_hundred_steps() {
+        // Both actors; the q-greedy one acts by a copy of Q, so Q's training steers the run.
+        for actor in [PvpActor::Bc, PvpActor::QGreedy] {
+            let cfg = || {
+                let mut c = tiny("pvp", 5);
+                c.budget = 300;
+                c.eval_every = 100;
+                c.pvp.actor = actor;
+                c
+            };
+            let (a, b) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+            let sa = start(cfg(), &a.path().join("r"), &mut |_| true).unwrap();
+            let sb = start(cfg(), &b.path().join("r"), &mut |_| true).unwrap();
+            assert_eq!(Summary { wall_s: 0.0, ..sa.clone() }, Summary { wall_s: 0.0, ..sb }, "{actor:?}");
+            assert_eq!(without_wall(read_rows(&a.path().join("r"))), without_wall(read_rows(&b.path().join("r"))), "{actor:?}");
+            // Human-gated: every step is expert-involved.
+            assert_eq!((sa.expert_involved_steps, sa.total_steps), (300, 300), "{actor:?}");
+            assert!(read_rows(&a.path().join("r")).iter().skip(1).all(|r| r.proxy_q_loss.is_some()));
+        }
+    }
+
+    #[test]
+    fn method_options_appear_in_the_resolved_config() {
+        let d = tempfile::tempdir().unwrap();
+        start(tiny("aim-no-td", 0), &d.path().join("r"), &mut |p| p.total_steps < 1).unwrap_err();
+        let cfg = load_config(&d.path().join("r")).unwrap();
+        assert!(!cfg.aim.td, "aim-no-td is AIM with J_TD = 0");
+        let text = std::fs::read_to_string(d.path().join("r/config.toml")).unwrap();
+        assert!(text.contains("[pvp]") && text.contains("takeover_start_stop_td = true") && text.contains("actor = \"bc\""), "{text}");
+        let mut c = TrainConfig::new("MetaDrive-Toy-v0", "pvp");
+        c.pvp.actor = PvpActor::QGreedy;
+        let e = Run::new(c).err().unwrap().to_string();
+        assert!(e.contains("`pvp.actor`"), "{e}");
+        let e = toml::from_str::<TrainConfig>("env = \"x\"\nmethod = \"pvp\"\n[pvp]\ntua = 0.1\n").unwrap_err().to_string();
+        assert!(e.contains("tua"), "{e}");
     }
 
     fn read_rows(dir: &Path) -> Vec<MetricsRow> {

@@ -96,6 +96,14 @@ impl Default for AimConfig {
     }
 }
 
+/// How Q^I is trained: AIM's J (Eq. 5), or the reward-labelled TD of the "AIM - reward"
+/// ablation (paper Table 4; [`super::aim_reward`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum Objective {
+    Labels,
+    Reward,
+}
+
 /// Where AIM is in Alg. 2.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 enum Phase {
@@ -106,6 +114,9 @@ enum Phase {
 }
 
 pub struct Aim {
+    /// The method's name: `aim`, or an ablation's (`aim-no-td`, `aim-reward`).
+    name: &'static str,
+    objective: Objective,
     pub cfg: AimConfig,
     /// The simulated human's eps in f(a_r, a_h) during the warm-up (continuous actions).
     pub expert_eps: f32,
@@ -116,13 +127,29 @@ pub struct Aim {
     /// Switch-to-human threshold (Eq. 6).
     beta: f64,
     /// Switch-to-agent threshold (Eq. 8).
-    eps: f64,
+    pub(crate) eps: f64,
 }
 
 impl Aim {
     pub fn new(cfg: AimConfig, expert_eps: f32, proxy_q: QNet) -> Self {
         let target_q = proxy_q.clone();
-        Self { cfg, expert_eps, proxy_q, target_q, phase: Phase::WarmUp { trajectories: 0, steps: 0 }, beta: f64::INFINITY, eps: 0.0 }
+        Self { name: "aim", objective: Objective::Labels, cfg, expert_eps, proxy_q, target_q, phase: Phase::WarmUp { trajectories: 0, steps: 0 }, beta: f64::INFINITY, eps: 0.0 }
+    }
+
+    /// An ablation of AIM under its own method name, trained by `objective`.
+    pub(crate) fn variant(mut self, name: &'static str, objective: Objective) -> Self {
+        self.name = name;
+        self.objective = objective;
+        self
+    }
+
+    /// The bootstrap max_a' Q_target(s', a') of J_TD for a batch of next states (see
+    /// [`AimConfig::td_bootstrap`]; continuous actions: at a' = mu_r(s')).
+    pub(crate) fn bootstrap(&self, next_obs: &[f32], l: &Learner) -> Vec<f32> {
+        match self.cfg.td_bootstrap {
+            TdBootstrap::Max => self.target_q.max_q(next_obs, &l.policy),
+            TdBootstrap::Agent => self.target_q.q(next_obs, &l.policy.act_batch(next_obs)),
+        }
     }
 
     fn warm_up_done(&self) -> bool {
@@ -155,6 +182,9 @@ impl Aim {
     ///                               + E_{B_h, a_r = pi_r(s)}[f(a_r, a_h) (Q(s, a_r) - 1)^2]
     /// J_TD (Eq. 4, label `eq:td-loss`) = E_{B_h u B_r}[(Q(s, a) - gamma max_a' Q_target(s', a'))^2]
     fn proxy_q_step(&mut self, l: &mut Learner) -> f32 {
+        if self.objective == Objective::Reward {
+            return super::aim_reward::reward_td_step(self, l);
+        }
         if l.human.is_empty() {
             return 0.0;
         }
@@ -174,10 +204,7 @@ impl Aim {
         let mut obs = human.obs;
         if self.cfg.td {
             let td = sample_union(&l.human, &l.novice, b, &mut l.rng);
-            let next_max = match self.cfg.td_bootstrap {
-                TdBootstrap::Max => self.target_q.max_q(&td.next_obs, &l.policy),
-                TdBootstrap::Agent => self.target_q.q(&td.next_obs, &l.policy.act_batch(&td.next_obs)),
-            };
+            let next_max = self.bootstrap(&td.next_obs, l);
             for i in 0..td.len() {
                 let target = td_target(self.cfg.gamma as f32, td.terminated[i], next_max[i]);
                 labels.push(QLabel { row: b + i, action: td.actions[i * ad..(i + 1) * ad].to_vec(), target, weight: w });
@@ -238,7 +265,7 @@ fn switch_to_agent_threshold(l: &Learner) -> f64 {
 
 impl Method for Aim {
     fn name(&self) -> &'static str {
-        "aim"
+        self.name
     }
 
     fn gate(&mut self, l: &Learner, s: &[f32], a_r: &[f32], a_h: &[f32], expert_in_control: bool) -> Control {

@@ -9,11 +9,13 @@ use crate::buffer::Buffer;
 use crate::gate::Control;
 
 pub mod aim;
+pub mod aim_reward;
 pub mod bc;
 pub mod hg_dagger;
+pub mod pvp;
 
 /// The method names accepted by `aim train --method`.
-pub const METHODS: &[&str] = &["aim", "bc", "hg-dagger"];
+pub const METHODS: &[&str] = &["aim", "bc", "hg-dagger", "pvp", "aim-no-td", "aim-reward"];
 
 /// Shared by every method: pi_r, B_h, B_r, and the generator of minibatches.
 #[derive(Clone)]
