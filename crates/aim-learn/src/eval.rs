@@ -19,12 +19,18 @@ pub struct EvalResult {
 
 /// Runs `episodes` episodes with seeds `seed_start..`, the policy acting alone and greedily.
 pub fn evaluate(env: &mut dyn Env, policy: &Policy, spaces: &Spaces, episodes: u64, seed_start: u64) -> Result<EvalResult, aim_envs::EnvError> {
+    evaluate_with(env, &mut |s| policy.act(s), spaces, episodes, seed_start)
+}
+
+/// [`evaluate`] with the agent's action given by `act` on the encoded observation (a method's
+/// own actor, e.g. an ensemble).
+pub fn evaluate_with(env: &mut dyn Env, act: &mut dyn FnMut(&[f32]) -> Vec<f32>, spaces: &Spaces, episodes: u64, seed_start: u64) -> Result<EvalResult, aim_envs::EnvError> {
     let (mut successes, mut ret, mut len, mut cost) = (0u64, 0.0, 0u64, 0.0);
     let mut route: Option<f64> = None;
     for i in 0..episodes {
         let (mut obs, _) = env.reset(Some(seed_start + i));
         loop {
-            let a = policy.act(&encode_obs(&obs));
+            let a = act(&encode_obs(&obs));
             let step = env.step(&spaces.to_action(&a))?;
             ret += step.reward;
             cost += step.info.cost;

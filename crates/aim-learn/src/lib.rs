@@ -8,6 +8,7 @@ pub mod agent;
 pub mod algo;
 pub mod bench;
 pub mod buffer;
+pub mod ensemble;
 pub mod eval;
 pub mod expert;
 pub mod gate;

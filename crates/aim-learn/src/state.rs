@@ -35,6 +35,15 @@ pub fn save_policy(policy: &crate::agent::Policy, path: &Path) -> Result<(), Tra
     std::fs::rename(&tmp, path).map_err(|source| TrainError::Io { what: "cannot write", path: path.to_path_buf(), source })
 }
 
+/// Saves what `method` acts with ([`crate::algo::Method::save_checkpoint`]; pi_r by default),
+/// atomically.
+pub fn save_checkpoint(method: &dyn crate::algo::Method, policy: &crate::agent::Policy, path: &Path) -> Result<(), TrainError> {
+    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let tmp = path.with_file_name(format!(".{name}.tmp-{}", std::process::id()));
+    method.save_checkpoint(policy, &tmp)?;
+    std::fs::rename(&tmp, path).map_err(|source| TrainError::Io { what: "cannot write", path: path.to_path_buf(), source })
+}
+
 enum Data {
     F32(Vec<f32>),
     U8(Vec<u8>),
@@ -96,6 +105,9 @@ pub fn save(run: &Run, dir: &Path, wall_s: f64) -> Result<(), TrainError> {
     t.net("policy", &run.learner.policy.snapshot()?);
     for (name, net) in run.method.nets() {
         t.net(name, &net.snapshot()?);
+    }
+    for (name, p) in run.method.policies() {
+        t.net(&name, &p.snapshot()?);
     }
     t.buffer("human", &run.learner.human);
     t.buffer("novice", &run.learner.novice);
@@ -159,6 +171,9 @@ pub fn load(run: &mut Run, dir: &Path) -> Result<(), TrainError> {
     run.learner.policy.restore(&net("policy")?).map_err(|e| bad(format!("policy: {e}")))?;
     for (name, q) in run.method.nets_mut() {
         q.restore(&net(name)?).map_err(|e| bad(format!("{name}: {e}")))?;
+    }
+    for (name, p) in run.method.policies_mut() {
+        p.restore(&net(&name)?).map_err(|e| bad(format!("{name}: {e}")))?;
     }
     buffer("human", &mut run.learner.human)?;
     buffer("novice", &mut run.learner.novice)?;

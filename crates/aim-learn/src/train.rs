@@ -33,11 +33,13 @@ use crate::agent::{encode_obs, Policy, QNet, Spaces};
 use crate::algo::aim::{Aim, AimConfig, Objective};
 use crate::algo::aim_reward::aim_reward;
 use crate::algo::bc::Bc;
+use crate::algo::ensemble_dagger::{EnsembleDagger, EnsembleDaggerConfig};
 use crate::algo::hg_dagger::HgDagger;
+use crate::algo::thrifty_dagger::{ThriftyDagger, ThriftyDaggerConfig};
 use crate::algo::pvp::{Pvp, PvpActor, PvpConfig};
 use crate::algo::{Learner, Losses, Method, METHODS};
 use crate::buffer::{Buffer, Transition};
-use crate::eval::{evaluate, EvalResult};
+use crate::eval::{evaluate_with, EvalResult};
 use crate::expert::{make_named_expert, Expert};
 use crate::gate::Accounting;
 use crate::state;
@@ -106,6 +108,12 @@ pub struct TrainConfig {
     /// AIM's options (also those of its ablations `aim-no-td` and `aim-reward`).
     #[serde(default)]
     pub aim: AimConfig,
+    /// Ensemble-DAgger's options.
+    #[serde(default)]
+    pub ensemble_dagger: EnsembleDaggerConfig,
+    /// Thrifty-DAgger's options.
+    #[serde(default)]
+    pub thrifty_dagger: ThriftyDaggerConfig,
     /// PVP's options.
     #[serde(default)]
     pub pvp: PvpConfig,
@@ -151,6 +159,8 @@ impl TrainConfig {
         self.batch_size.get_or_insert(if grid { 200 } else { 1024 });
         self.grad_steps.get_or_insert(if grid { 32 } else { 1 });
         self.max_total_steps.get_or_insert(self.budget.saturating_mul(5));
+        self.ensemble_dagger.resolve(grid);
+        self.thrifty_dagger.resolve(grid);
         if self.method == "aim-no-td" {
             // The ablation "AIM - no TD" (paper Table 4): J_TD = 0.
             self.aim.td = false;
@@ -212,6 +222,8 @@ impl TrainConfig {
         if self.aim.warmup_steps == Some(0) {
             return bad("aim.warmup_steps", "must be at least 1".into());
         }
+        self.ensemble_dagger.validate().map_err(TrainError::Config)?;
+        self.thrifty_dagger.validate().map_err(TrainError::Config)?;
         Ok(())
     }
 
@@ -413,6 +425,8 @@ fn make_method(cfg: &TrainConfig, spaces: &Spaces, seed: u64) -> Box<dyn Method>
         "aim-no-td" => Box::new(Aim::new(cfg.aim.clone(), cfg.expert_eps as f32, QNet::new(spaces, cfg.lr as f32, seed)).variant("aim-no-td", Objective::Labels)),
         "aim-reward" => Box::new(aim_reward(cfg.aim.clone(), cfg.expert_eps as f32, QNet::new(spaces, cfg.lr as f32, seed))),
         "pvp" => Box::new(Pvp::new(cfg.pvp.clone(), cfg.expert_eps as f32, QNet::new(spaces, cfg.lr as f32, seed))),
+        "ensemble-dagger" => Box::new(EnsembleDagger::new(cfg.ensemble_dagger.clone(), spaces, cfg.lr as f32, seed)),
+        "thrifty-dagger" => Box::new(ThriftyDagger::new(cfg.thrifty_dagger.clone(), spaces, cfg.lr as f32, seed)),
         other => unreachable!("validated method {other}"),
     }
 }
@@ -484,7 +498,7 @@ impl Run {
                 if self.done() {
                     break;
                 }
-                let a_r = self.learner.policy.act(&s);
+                let a_r = self.method.act(&s).unwrap_or_else(|| self.learner.policy.act(&s));
                 let a_h = self.spaces.from_action(&self.expert.act(&*self.env, &obs)?);
                 let warming = self.method.in_warm_up();
                 let control = self.method.gate(&self.learner, &s, &a_r, &a_h, prev_expert);
@@ -498,6 +512,7 @@ impl Run {
                 } else {
                     self.learner.novice.push(&t);
                 }
+                self.method.observe_success(&self.learner, control, step.info.success);
                 self.acc.record(control, prev_expert);
                 self.control_log.push(control.expert_acts as u8 | (control.expert_involved as u8) << 1 | (warming as u8) << 2);
                 let l = self.method.after_step(&mut self.learner, control);
@@ -537,7 +552,9 @@ impl Run {
 
     /// Evaluates pi_r alone, appends a metrics row, and saves the best and last checkpoints.
     fn evaluate(&mut self, dir: &Path, wall_s: f64) -> Result<(), TrainError> {
-        let r = evaluate(&mut *self.eval_env, &self.learner.policy, &self.spaces, self.cfg.eval_episodes, self.cfg.eval_seed_start)?;
+        let (method, policy) = (&self.method, &self.learner.policy);
+        let mut act = |s: &[f32]| method.act(s).unwrap_or_else(|| policy.act(s));
+        let r = evaluate_with(&mut *self.eval_env, &mut act, &self.spaces, self.cfg.eval_episodes, self.cfg.eval_seed_start)?;
         let (policy_loss, proxy_q_loss) = self.losses.take();
         let g = self.method.gate_values();
         let (t0, e0) = self.window_start;
@@ -573,10 +590,10 @@ impl Run {
             None => true,
             Some(b) => (r.success_rate, r.mean_return) > (b.success_rate, b.mean_return),
         };
-        state::save_policy(&self.learner.policy, &dir.join("last.safetensors"))?;
+        state::save_checkpoint(&*self.method, &self.learner.policy, &dir.join("last.safetensors"))?;
         if better {
             self.best = Some(figures);
-            state::save_policy(&self.learner.policy, &dir.join("best.safetensors"))?;
+            state::save_checkpoint(&*self.method, &self.learner.policy, &dir.join("best.safetensors"))?;
         }
         self.rows.push(row);
         write_metrics(dir, &self.rows)?;
@@ -727,8 +744,11 @@ pub fn evaluate_checkpoint(cfg: TrainConfig, path: &Path, episodes: u64, seed_st
     let cfg = cfg.resolve(&spaces)?;
     let mut env = aim_envs::make_with(&cfg.env, &cfg.make_options(true))?;
     let mut policy = Policy::new(&spaces, cfg.lr as f32, 0);
-    policy.load(path)?;
-    let r = evaluate(&mut *env, &policy, &spaces, episodes, seed_start.unwrap_or(cfg.eval_seed_start))?;
+    // What the method acts with (pi_r, or an ensemble).
+    let mut method = make_method(&cfg, &spaces, 0);
+    method.load_checkpoint(&mut policy, path)?;
+    let mut act = |s: &[f32]| method.act(s).unwrap_or_else(|| policy.act(s));
+    let r = evaluate_with(&mut *env, &mut act, &spaces, episodes, seed_start.unwrap_or(cfg.eval_seed_start))?;
     Ok((r, cfg))
 }
 

@@ -11,11 +11,13 @@ use crate::gate::Control;
 pub mod aim;
 pub mod aim_reward;
 pub mod bc;
+pub mod ensemble_dagger;
 pub mod hg_dagger;
+pub mod thrifty_dagger;
 pub mod pvp;
 
 /// The method names accepted by `aim train --method`.
-pub const METHODS: &[&str] = &["aim", "bc", "hg-dagger", "pvp", "aim-no-td", "aim-reward"];
+pub const METHODS: &[&str] = &["aim", "bc", "hg-dagger", "ensemble-dagger", "thrifty-dagger", "pvp", "aim-no-td", "aim-reward"];
 
 /// Shared by every method: pi_r, B_h, B_r, and the generator of minibatches.
 #[derive(Clone)]
@@ -101,5 +103,31 @@ pub trait Method: Send {
     }
     fn nets_mut(&mut self) -> Vec<(&'static str, &mut crate::agent::QNet)> {
         Vec::new()
+    }
+
+    /// The agent's proposal a_r at encoded state `s`, where the method acts with something
+    /// other than pi_r (an ensemble); None: a_r = mu_r(s) of `learner.policy`. The training loop
+    /// and the evaluations act with it.
+    fn act(&self, _s: &[f32]) -> Option<Vec<f32>> {
+        None
+    }
+    /// Called right after the step was stored (in B_h when `control.expert_acts`, else B_r: it
+    /// is that buffer's last row), with the environment's task-success flag of the step.
+    fn observe_success(&mut self, _learner: &Learner, _control: Control, _success: bool) {}
+    /// Policies of the method besides pi_r (ensemble members), by name, for the resumable state.
+    fn policies(&self) -> Vec<(String, &Policy)> {
+        Vec::new()
+    }
+    fn policies_mut(&mut self) -> Vec<(String, &mut Policy)> {
+        Vec::new()
+    }
+    /// Writes what the method acts with to a checkpoint (`best`/`last.safetensors`); default:
+    /// pi_r's weights.
+    fn save_checkpoint(&self, policy: &Policy, path: &std::path::Path) -> Result<(), crate::nets::NetError> {
+        policy.save(path)
+    }
+    /// Reads a checkpoint written by [`Method::save_checkpoint`] (`aim eval`).
+    fn load_checkpoint(&mut self, policy: &mut Policy, path: &std::path::Path) -> Result<(), crate::nets::NetError> {
+        policy.load(path)
     }
 }

@@ -1,0 +1,330 @@
+//! Ensemble-DAgger (Menda, Driggs-Campbell and Kochenderfer 2019), robot-gated, as the AIM
+//! paper compares it (appendix table "Ensemble-DAgger"; `spec/algorithms.md`).
+//!
+//! | symbol | name here |
+//! |---|---|
+//! | the novice pi_r | `ensemble` (K = 5 policies on bootstraps of B_h, [`crate::ensemble`]) |
+//! | a_r | the ensemble mean (continuous) / soft vote (discrete) |
+//! | Var(a_r), chi | `ensemble.variance(s)`, `cfg.chi` (1e-3 MetaDrive, 5e-3 MiniGrid) |
+//! | tau (Menda's discrepancy bound) | `cfg.tau` (off in the AIM comparison) |
+//! | eps (switch back, AIM Eq. 8) | `eps` |
+//!
+//! The algorithm:
+//! 1. BC warm-up: the expert drives `warmup_steps` steps (200 MetaDrive, 100 MiniGrid), every
+//!    one expert-involved and stored in B_h; the ensemble trains on B_h after each.
+//! 2. eps = E_{B_h}[||a_r(s) - a_h||^2] with a_r the ensemble's action (AIM Eq. 8, label
+//!    `eqswtorobot`; the AIM appendix: "When training AIM and the robot-gated baselines
+//!    Ensemble-DAgger and Thrifty-DAgger, we use the same switch-to-agent threshold"), set
+//!    once at the end of the warm-up.
+//! 3. Loop: the agent acts while Var(a_r) <= chi. Otherwise the expert takes over and keeps
+//!    control until ||a_r - a_h||^2 <= eps (discrete: a_r = a_h); the agreeing step is still
+//!    the expert's, as in AIM. Expert steps go to B_h, agent steps to B_r; after every step each
+//!    member takes `grad_steps` BC steps (Eq. 9) on its bootstrap, as HG-DAgger trains at every
+//!    step.
+//!
+//! Which of Menda's two rules: the agent acts in Menda et al. only while both the doubt rule
+//! Var <= chi and the discrepancy rule ||a_r - a_h|| <= tau hold. The discrepancy rule needs a_h
+//! at every step, i.e. an expert watching every step, which would make the method human-gated;
+//! the AIM comparison counts Ensemble-DAgger as robot-gated (its table: 2K expert data, rate
+//! 0.55, 3.6K total steps: only takeover steps counted) and gives only the variance threshold.
+//! So the default is the doubt rule alone with takeover steps as the expert-involved ones;
+//! `tau = Some(t)` adds Menda's discrepancy rule ||a_r - a_h||^2 > t (squared, like every other
+//! distance here) and then counts every step as expert-involved.
+
+use std::path::Path;
+
+use super::{GateValues, Learner, Losses, Method};
+use crate::agent::{Policy, Spaces};
+use crate::ensemble::{Ensemble, EnsembleState};
+use crate::gate::{action_differs, action_distance, Control};
+use crate::nets::NetError;
+
+/// Ensemble-DAgger's options; defaults from the AIM paper's appendix tables.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EnsembleDaggerConfig {
+    /// Policies in the ensemble (paper: 5).
+    pub members: usize,
+    /// BC warm-up: expert-driven steps before the gate opens (200 MetaDrive, 100 MiniGrid).
+    pub warmup_steps: Option<u64>,
+    /// chi: the expert takes over where the ensemble variance exceeds it (1e-3 MetaDrive,
+    /// 5e-3 MiniGrid).
+    pub chi: Option<f64>,
+    /// Menda's discrepancy rule: also hand over where ||a_r - a_h||^2 > tau, with the expert
+    /// watching every step (all steps expert-involved). None in the AIM comparison.
+    pub tau: Option<f64>,
+}
+
+impl Default for EnsembleDaggerConfig {
+    fn default() -> Self {
+        Self { members: 5, warmup_steps: None, chi: None, tau: None }
+    }
+}
+
+impl EnsembleDaggerConfig {
+    /// Fills the environment-dependent defaults (`grid`: MiniGrid).
+    pub fn resolve(&mut self, grid: bool) {
+        self.warmup_steps.get_or_insert(if grid { 100 } else { 200 });
+        self.chi.get_or_insert(if grid { 5e-3 } else { 1e-3 });
+    }
+
+    pub fn validate(&self) -> Result<(), String> {
+        if self.members < 2 {
+            return Err(format!("`ensemble_dagger.members`: an ensemble needs at least 2 policies, got {}", self.members));
+        }
+        if self.chi.is_some_and(|c| !(c >= 0.0 && c.is_finite())) {
+            return Err("`ensemble_dagger.chi`: must be a finite number >= 0".into());
+        }
+        if self.tau.is_some_and(|t| !(t >= 0.0 && t.is_finite())) {
+            return Err("`ensemble_dagger.tau`: must be a finite number >= 0".into());
+        }
+        Ok(())
+    }
+}
+
+/// Where the method is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+enum Phase {
+    /// BC warm-up; counts its steps.
+    WarmUp { steps: u64 },
+    /// Robot-gated; `takeover` is true while the expert keeps control.
+    RobotGated { takeover: bool },
+}
+
+pub struct EnsembleDagger {
+    pub cfg: EnsembleDaggerConfig,
+    pub ensemble: Ensemble,
+    phase: Phase,
+    /// The switch-back threshold (AIM Eq. 8).
+    eps: f64,
+}
+
+impl EnsembleDagger {
+    /// `cfg` must be resolved ([`EnsembleDaggerConfig::resolve`]).
+    pub fn new(cfg: EnsembleDaggerConfig, spaces: &Spaces, lr: f32, seed: u64) -> Self {
+        let ensemble = Ensemble::new(spaces, cfg.members, lr, seed);
+        Self { cfg, ensemble, phase: Phase::WarmUp { steps: 0 }, eps: 0.0 }
+    }
+
+    fn chi(&self) -> f64 {
+        self.cfg.chi.unwrap_or(1e-3)
+    }
+}
+
+/// eps (AIM Eq. 8) = E_{(s, a_h) in B_h}[||a_r(s) - a_h||^2] for the ensemble's a_r (for discrete
+/// actions: the rate of disagreement). Shared with Thrifty-DAgger (its beta_R).
+pub(crate) fn mean_discrepancy(ensemble: &Ensemble, l: &Learner) -> f64 {
+    if l.human.is_empty() {
+        return 0.0;
+    }
+    let a_r = ensemble.act_batch(&l.human.obs);
+    let ad = l.spaces.act_dim;
+    let discrete = l.spaces.discrete();
+    let total: f64 = (0..l.human.len()).map(|i| action_distance(&a_r[i * ad..(i + 1) * ad], &l.human.actions[i * ad..(i + 1) * ad], discrete) as f64).sum();
+    total / l.human.len() as f64
+}
+
+impl Method for EnsembleDagger {
+    fn name(&self) -> &'static str {
+        "ensemble-dagger"
+    }
+
+    fn act(&self, s: &[f32]) -> Option<Vec<f32>> {
+        Some(self.ensemble.act(s))
+    }
+
+    fn gate(&mut self, l: &Learner, s: &[f32], a_r: &[f32], a_h: &[f32], expert_in_control: bool) -> Control {
+        let discrete = l.spaces.discrete();
+        match self.phase {
+            // The BC warm-up: the expert drives.
+            Phase::WarmUp { .. } => Control { expert_acts: true, expert_involved: true },
+            Phase::RobotGated { takeover } => {
+                // Menda's doubt rule: hand over where the ensemble disagrees, Var(a_r) > chi...
+                let doubt = self.ensemble.variance(s)[0] as f64 > self.chi();
+                // ...and, where enabled, the discrepancy rule (the expert watching).
+                let discrepancy = self.cfg.tau.is_some_and(|t| action_distance(a_r, a_h, discrete) as f64 > t);
+                let expert_acts = (takeover && expert_in_control) || doubt || discrepancy;
+                if expert_acts {
+                    // The expert keeps control until ||a_r - a_h||^2 <= eps; that step is its own.
+                    let agree = !action_differs(a_r, a_h, self.eps as f32, discrete);
+                    self.phase = Phase::RobotGated { takeover: !agree };
+                }
+                Control { expert_acts, expert_involved: expert_acts || self.cfg.tau.is_some() }
+            }
+        }
+    }
+
+    fn after_step(&mut self, l: &mut Learner, _control: Control) -> Losses {
+        // Every member: grad_steps BC steps on its bootstrap of B_h (Eq. 9).
+        let policy = self.ensemble.train(&l.human, l.batch_size, l.grad_steps, &mut l.rng);
+        if let Phase::WarmUp { steps } = &mut self.phase {
+            *steps += 1;
+            if *steps >= self.cfg.warmup_steps.unwrap_or(0) {
+                self.eps = mean_discrepancy(&self.ensemble, l);
+                self.phase = Phase::RobotGated { takeover: false };
+            }
+        }
+        Losses { policy, proxy_q: None }
+    }
+
+    fn after_episode(&mut self, _l: &mut Learner) -> Losses {
+        if let Phase::RobotGated { takeover } = &mut self.phase {
+            *takeover = false;
+        }
+        Losses::default()
+    }
+
+    fn in_warm_up(&self) -> bool {
+        matches!(self.phase, Phase::WarmUp { .. })
+    }
+
+    /// beta: chi (the switch-to-human threshold); eps: the switch-back threshold.
+    fn gate_values(&self) -> GateValues {
+        match self.phase {
+            Phase::WarmUp { .. } => GateValues::default(),
+            Phase::RobotGated { .. } => GateValues { beta: Some(self.chi()), eps: Some(self.eps) },
+        }
+    }
+
+    fn state(&self) -> serde_json::Value {
+        serde_json::json!({ "phase": self.phase, "eps": self.eps, "ensemble": self.ensemble.state() })
+    }
+
+    fn restore(&mut self, state: &serde_json::Value) -> Result<(), String> {
+        self.phase = serde_json::from_value(state["phase"].clone()).map_err(|e| format!("ensemble-dagger phase: {e}"))?;
+        self.eps = state["eps"].as_f64().ok_or("ensemble-dagger eps missing")?;
+        let e: EnsembleState = serde_json::from_value(state["ensemble"].clone()).map_err(|e| format!("ensemble-dagger ensemble: {e}"))?;
+        self.ensemble.restore(&e)
+    }
+
+    fn policies(&self) -> Vec<(String, &Policy)> {
+        self.ensemble.named()
+    }
+
+    fn policies_mut(&mut self) -> Vec<(String, &mut Policy)> {
+        self.ensemble.named_mut()
+    }
+
+    fn save_checkpoint(&self, _policy: &Policy, path: &Path) -> Result<(), NetError> {
+        self.ensemble.save(path)
+    }
+
+    fn load_checkpoint(&mut self, _policy: &mut Policy, path: &Path) -> Result<(), NetError> {
+        self.ensemble.load(path)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::agent::Spaces;
+    use crate::buffer::{Buffer, Transition};
+    use crate::train::{resume, start, Summary, TrainConfig, TrainError};
+    use aim_envs::rng::Pcg64;
+
+    fn learner() -> Learner {
+        let spaces = Spaces { obs_dim: 3, grid_channels: None, n_actions: None, act_dim: 2 };
+        let mut human = Buffer::new(3, 2);
+        for i in 0..10 {
+            let v = i as f32 / 10.0;
+            human.push(&Transition { obs: vec![v, 1.0, -v], action: vec![v, 0.0], next_obs: vec![0.0; 3], terminated: false, agent_action: vec![0.0; 2] });
+        }
+        Learner { policy: Policy::new(&spaces, 1e-3, 0), spaces, human, novice: Buffer::new(3, 2), rng: Pcg64::from_seed(3), batch_size: 4, grad_steps: 1 }
+    }
+
+    fn method(l: &Learner, tau: Option<f64>) -> EnsembleDagger {
+        let mut cfg = EnsembleDaggerConfig { tau, ..Default::default() };
+        cfg.resolve(false);
+        EnsembleDagger::new(cfg, &l.spaces, 1e-3, 1)
+    }
+
+    #[test]
+    fn defaults_follow_the_appendix_tables() {
+        let mut c = EnsembleDaggerConfig::default();
+        c.resolve(true);
+        assert_eq!((c.members, c.warmup_steps, c.chi, c.tau), (5, Some(100), Some(5e-3), None));
+        let mut c = EnsembleDaggerConfig::default();
+        c.resolve(false);
+        assert_eq!((c.warmup_steps, c.chi), (Some(200), Some(1e-3)));
+        assert!(EnsembleDaggerConfig { members: 1, ..c.clone() }.validate().is_err());
+        assert!(EnsembleDaggerConfig { chi: Some(-1.0), ..c }.validate().is_err());
+    }
+
+    #[test]
+    fn eps_is_the_ensembles_mean_discrepancy_on_b_h() {
+        let l = learner();
+        let m = method(&l, None);
+        let a = m.ensemble.act_batch(&l.human.obs);
+        let expected: f64 = (0..10).map(|i| action_distance(&a[2 * i..2 * i + 2], &l.human.actions[2 * i..2 * i + 2], false) as f64).sum::<f64>() / 10.0;
+        assert_eq!(mean_discrepancy(&m.ensemble, &l), expected);
+    }
+
+    #[test]
+    fn the_doubt_rule_hands_over_and_agreement_hands_back() {
+        let l = learner();
+        let mut m = method(&l, None);
+        let s = [0.5, 1.0, -0.5];
+        // Warm-up: the expert drives.
+        assert_eq!(m.gate(&l, &s, &[0.0, 0.0], &[0.0, 0.0], false), Control { expert_acts: true, expert_involved: true });
+        m.phase = Phase::RobotGated { takeover: false };
+        m.eps = 0.01;
+        let var = m.ensemble.variance(&s)[0] as f64;
+        // Variance above chi: the expert acts (robot-gated: only then involved)...
+        m.cfg.chi = Some(var * 0.5);
+        assert_eq!(m.gate(&l, &s, &[0.0, 0.0], &[1.0, 0.0], false), Control { expert_acts: true, expert_involved: true });
+        // ...and keeps control while the actions differ, whatever the variance,
+        m.cfg.chi = Some(var * 2.0);
+        assert!(m.gate(&l, &s, &[0.0, 0.0], &[1.0, 0.0], true).expert_acts);
+        // the agreeing step is still the expert's,
+        assert!(m.gate(&l, &s, &[0.0, 0.0], &[0.05, 0.0], true).expert_acts);
+        // then the agent drives, unwatched, while the variance is below chi.
+        assert_eq!(m.gate(&l, &s, &[0.0, 0.0], &[1.0, 0.0], true), Control { expert_acts: false, expert_involved: false });
+        // A new episode ends a takeover.
+        m.phase = Phase::RobotGated { takeover: true };
+        assert!(!m.gate(&l, &s, &[0.0, 0.0], &[1.0, 0.0], false).expert_acts);
+    }
+
+    #[test]
+    fn the_discrepancy_rule_watches_every_step() {
+        let l = learner();
+        let mut m = method(&l, Some(0.1));
+        m.phase = Phase::RobotGated { takeover: false };
+        m.cfg.chi = Some(f64::MAX);
+        assert_eq!(m.gate(&l, &[0.0; 3], &[0.0, 0.0], &[0.2, 0.0], false), Control { expert_acts: false, expert_involved: true });
+        assert_eq!(m.gate(&l, &[0.0; 3], &[0.0, 0.0], &[0.5, 0.0], false), Control { expert_acts: true, expert_involved: true });
+    }
+
+    fn tiny(seed: u64) -> TrainConfig {
+        let mut c = TrainConfig::new("MiniGrid-MultiRoom-N2-S4-v0", "ensemble-dagger");
+        c.seed = seed;
+        c.budget = 150;
+        c.eval_every = 50;
+        c.eval_episodes = 2;
+        c.batch_size = Some(16);
+        c.grad_steps = Some(2);
+        c.max_total_steps = Some(400);
+        c.ensemble_dagger.warmup_steps = Some(40);
+        c
+    }
+
+    #[test]
+    fn runs_are_deterministic_resume_exactly_and_checkpoints_hold_the_ensemble() {
+        let a = tempfile::tempdir().unwrap();
+        let full = start(tiny(2), &a.path().join("r"), &mut |_| true).unwrap();
+        let b = tempfile::tempdir().unwrap();
+        let again = start(tiny(2), &b.path().join("r"), &mut |_| true).unwrap();
+        assert_eq!(Summary { wall_s: 0.0, ..full.clone() }, Summary { wall_s: 0.0, ..again });
+        assert!(full.total_steps > full.expert_involved_steps, "the agent drove some steps: {full:?}");
+        let dir = b.path().join("cut");
+        let err = start(tiny(2), &dir, &mut |p| p.total_steps < 120).unwrap_err();
+        assert!(matches!(err, TrainError::Interrupted));
+        let resumed = resume(&dir, &mut |_| true).unwrap();
+        assert_eq!(Summary { wall_s: 0.0, ..resumed }, Summary { wall_s: 0.0, ..full.clone() });
+        // The last checkpoint is the ensemble and evaluates to the run's last figures.
+        let cfg = crate::train::load_config(&a.path().join("r")).unwrap();
+        let (r, _) = crate::train::evaluate_checkpoint(cfg.clone(), &a.path().join("r/last.safetensors"), 2, None).unwrap();
+        assert_eq!((r.success_rate, r.mean_return), (full.last.success_rate, full.last.mean_return));
+        let mut p = Policy::new(&Spaces { obs_dim: 147, grid_channels: Some(3), n_actions: Some(4), act_dim: 1 }, 1e-4, 0);
+        assert!(p.load(&a.path().join("r/last.safetensors")).is_err(), "not a single policy's file");
+    }
+}
