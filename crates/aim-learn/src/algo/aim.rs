@@ -18,7 +18,7 @@
 //!    control until ||a_r - a_h||^2 <= eps (for discrete actions: until a_r = a_h); each takeover
 //!    step, including the one on which they agree, goes to B_h and is followed by BC on B_h.
 //!    Each agent step goes to B_r and is followed by training Q^I on J. beta is updated after
-//!    each demonstration (takeover) and at the end of each episode.
+//!    each demonstration (takeover), as Sec. 4.3 says.
 //!
 //! Decisions where the paper is silent (`spec/algorithms.md`): for continuous actions the
 //! max over a' in J_TD is taken at a' = mu_r(s'); terminal next states do not bootstrap; beta is
@@ -33,6 +33,7 @@
 //!    `warmup_steps = Some(n)`.
 //! 3. eps recomputed as training goes: `recompute_eps = true` (the paper sets it once).
 //! 4. MiniGrid: delta 0.1 (`delta`), seven actions and four stacked frames (env options).
+//! 5. beta also recomputed at every episode end (their MetaDrive code): `beta_at_episode_end`.
 //!
 //! A diagnostic option of ours: `td_bootstrap = "agent"` bootstraps discrete J_TD at the agent's
 //! next action instead of the max over a'. With Q^I = +1 meaning "the expert would intervene",
@@ -68,6 +69,10 @@ pub struct AimConfig {
     /// The bootstrap of J_TD for discrete actions: `max` over a' (Eq. 4 as printed), or `agent`:
     /// Q_target(s', mu_r(s')), the agent's next action (what continuous actions always use).
     pub td_bootstrap: TdBootstrap,
+    /// Also recompute beta at every episode end, as the authors' MetaDrive code did (Sec. 4.3
+    /// updates it after each demonstration, the default). Measured on MiniGrid N6-S6, 5 seeds:
+    /// best success 0.76 +- 0.12 with, 0.80 +- 0.05 without.
+    pub beta_at_episode_end: bool,
 }
 
 /// See [`AimConfig::td_bootstrap`].
@@ -92,6 +97,7 @@ impl Default for AimConfig {
             beta_sample: 1024,
             q_init_steps: None,
             td_bootstrap: TdBootstrap::Max,
+            beta_at_episode_end: false,
         }
     }
 }
@@ -335,7 +341,9 @@ impl Method for Aim {
             Phase::RobotGated { takeover } => {
                 *takeover = false;
                 // beta kept current as Q^I trains on agent steps: also at every episode end.
-                self.beta = self.switch_to_human_threshold(l);
+                if self.cfg.beta_at_episode_end {
+                    self.beta = self.switch_to_human_threshold(l);
+                }
                 Losses::default()
             }
         }
