@@ -20,7 +20,7 @@ pub struct SweepArgs {
     /// Environment id (see `aim envs`).
     #[arg(long)]
     env: String,
-    /// Comma-separated methods (aim, bc, hg-dagger).
+    /// Comma-separated methods: aim, bc, hg-dagger, pvp, ensemble-dagger, thrifty-dagger, aim-no-td, aim-reward.
     #[arg(long)]
     methods: String,
     /// Seeds: a range `0-4` or a list `0,2,7`.

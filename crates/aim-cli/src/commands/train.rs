@@ -13,7 +13,7 @@ pub struct TrainArgs {
     /// Environment id (see `aim envs`).
     #[arg(long)]
     env: Option<String>,
-    /// Method: aim, bc or hg-dagger.
+    /// Method: aim, bc, hg-dagger, pvp, ensemble-dagger, thrifty-dagger, aim-no-td or aim-reward.
     #[arg(long)]
     method: Option<String>,
     /// Seed of the run.
@@ -103,7 +103,7 @@ fn config_from(args: &TrainArgs) -> anyhow::Result<TrainConfig> {
         }
         None => {
             let env = args.env.as_deref().context("--env is required (or a --config that names `env`)")?;
-            let method = args.method.as_deref().context("--method is required (aim, bc or hg-dagger)")?;
+            let method = args.method.as_deref().with_context(|| format!("--method is required ({})", aim_learn::algo::METHODS.join(", ")))?;
             TrainConfig::new(env, method)
         }
     };
