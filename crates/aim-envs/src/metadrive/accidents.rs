@@ -441,35 +441,19 @@ impl Accidents {
     }
 }
 
-/// `[x, y]` from JSON.
+/// `[x, y]` from JSON ([`super::map`]'s parser, without its error).
 pub(crate) fn json_point(v: Option<&Value>) -> Option<[f64; 2]> {
-    let a = v?.as_array()?;
-    if a.len() != 2 {
-        return None;
-    }
-    Some([a[0].as_f64()?, a[1].as_f64()?])
+    super::map::point(v).ok()
 }
 
 /// `[from, to, id]` from JSON.
 pub(crate) fn json_lane_index(v: Option<&Value>) -> Option<LaneIndex> {
-    let a = v?.as_array()?;
-    if a.len() != 3 {
-        return None;
-    }
-    Some(LaneIndex::new(
-        a[0].as_str()?,
-        a[1].as_str()?,
-        a[2].as_u64()? as usize,
-    ))
+    super::map::lane_index(v).ok()
 }
 
 /// `[from, to]` from JSON.
 pub(crate) fn json_road(v: Option<&Value>) -> Option<RoadId> {
-    let a = v?.as_array()?;
-    if a.len() != 2 {
-        return None;
-    }
-    Some(RoadId::new(a[0].as_str()?, a[1].as_str()?))
+    super::map::road_id(v).ok()
 }
 
 #[cfg(test)]

@@ -28,7 +28,7 @@ use super::map::{Map, MapConfig, MapLayout};
 use super::navigation::{clip01, LaneTable, Navigation};
 use super::ppo_expert::{expert_observation, OtherVehicle};
 use super::random_state::RandomState;
-use super::traffic::{EgoView, Traffic, RECORDED_DENSITY};
+use super::traffic::{push_apart, EgoView, Traffic, RECORDED_DENSITY};
 use super::vehicle::{Vehicle, VehicleParams};
 use crate::rng::Pcg64;
 use crate::{Action, Dtype, Env, EnvError, Info, Metrics, Observation, Space, Step};
@@ -461,32 +461,25 @@ impl MetaDrive {
         out[14..19].copy_from_slice(&nav.checkpoint_info(t, true, p, st.heading));
     }
 
-    /// Pushes overlapping vehicles apart (inelastic along the line of centres) and reports
-    /// whether the ego touched a vehicle.
+    /// Pushes the ego and the vehicles it overlaps apart ([`push_apart`], the response traffic
+    /// uses among itself) and reports whether it touched a vehicle.
     fn resolve_vehicle_contacts(&mut self) -> bool {
         let mut crashed = false;
-        let ego_box = self.ego_box();
-        // Broken-down cars: heavy parked bodies; the ego is pushed back out of them.
+        // Broken-down cars: immovable parked bodies.
         for o in &self.broken {
             if let super::geometry::Shape::Box(b) = o.shape {
-                if ego_box.overlaps_box(&b) {
-                    crashed = true;
-                    separate(&mut self.ego, &b, None);
-                }
+                let fa = self.ego_box();
+                crashed |= push_apart(&mut self.ego, &fa, None, &b);
             }
         }
-        let ego_box = self.ego_box();
-        let ego_mass = self.ego.params().mass;
         for v in self.traffic.vehicles_mut() {
             if v.state == super::traffic::TrafficState::Removed {
                 continue; // gone from the map (left every lane)
             }
-            let b = v.footprint();
-            if ego_box.overlaps_box(&b) {
-                crashed = true;
-                let other_mass = v.vehicle.params().mass;
-                separate(&mut self.ego, &b, Some((&mut v.vehicle, ego_mass, other_mass)));
-            }
+            let fb = v.footprint();
+            let (st, p) = (self.ego.state(), self.ego.params());
+            let fa = OrientedBox::new(Vec2::from(st.position), st.heading, p.length, p.width);
+            crashed |= push_apart(&mut self.ego, &fa, Some(&mut v.vehicle), &fb);
         }
         crashed
     }
@@ -505,62 +498,6 @@ impl MetaDrive {
         let w = nav.lane_width(&scen.table);
         let n = nav.lane_num(&scen.table) as f64;
         long > fl.length() - 5.0 && long < fl.length() + 5.0 && lat <= w / 2.0 && lat >= (0.5 - n) * w
-    }
-}
-
-/// Moves `ego` out of `other` along the line of centres; with `Some(vehicle, m_ego, m_other)` the
-/// other is a movable body: both move (mass-weighted) and the approaching velocity is exchanged.
-fn separate(ego: &mut Vehicle, other: &OrientedBox, movable: Option<(&mut Vehicle, f64, f64)>) {
-    let st = ego.state().clone();
-    let c = Vec2::from(st.position);
-    let mut n = c - other.center;
-    if n.norm() < 1e-9 {
-        n = Vec2::from_angle(st.heading + std::f64::consts::PI);
-    }
-    let n = n * (1.0 / n.norm());
-    let el = ego.params().length;
-    let ew = ego.params().width;
-    match movable {
-        None => {
-            for _ in 0..40 {
-                let b = OrientedBox::new(Vec2::from(ego.state().position), st.heading, el, ew);
-                if !b.overlaps_box(other) {
-                    break;
-                }
-                ego.translate([n.x * 0.05, n.y * 0.05]);
-            }
-            let v = Vec2::from(st.velocity);
-            let vn = v.dot(n);
-            if vn < 0.0 {
-                let nv = v - n * vn;
-                ego.set_velocity([nv.x, nv.y], Some(0.0));
-            }
-        }
-        Some((veh, m1, m2)) => {
-            let share_ego = m2 / (m1 + m2);
-            for _ in 0..40 {
-                let b = OrientedBox::new(Vec2::from(ego.state().position), ego.state().heading, el, ew);
-                let vs = veh.state();
-                let vp = veh.params();
-                let ob = OrientedBox::new(Vec2::from(vs.position), vs.heading, vp.length, vp.width);
-                if !b.overlaps_box(&ob) {
-                    break;
-                }
-                ego.translate([n.x * 0.05 * share_ego, n.y * 0.05 * share_ego]);
-                veh.translate([-n.x * 0.05 * (1.0 - share_ego), -n.y * 0.05 * (1.0 - share_ego)]);
-            }
-            let v1 = Vec2::from(ego.state().velocity);
-            let v2 = Vec2::from(veh.state().velocity);
-            let rel = (v1 - v2).dot(n);
-            if rel < 0.0 {
-                // Perfectly inelastic along n: both end with the common normal velocity.
-                let common = (m1 * v1.dot(n) + m2 * v2.dot(n)) / (m1 + m2);
-                let a = v1 + n * (common - v1.dot(n));
-                let b = v2 + n * (common - v2.dot(n));
-                ego.set_velocity([a.x, a.y], None);
-                veh.set_velocity([b.x, b.y], None);
-            }
-        }
     }
 }
 

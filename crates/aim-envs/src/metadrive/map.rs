@@ -470,7 +470,7 @@ fn string(v: &Value, key: &str) -> Result<String, MapError> {
         .ok_or_else(|| MapError::Format(format!("missing string {key:?}")))
 }
 
-fn point(v: Option<&Value>) -> Result<[f64; 2], MapError> {
+pub(crate) fn point(v: Option<&Value>) -> Result<[f64; 2], MapError> {
     let a = v
         .and_then(Value::as_array)
         .ok_or_else(|| MapError::Format("missing point".into()))?;
@@ -483,7 +483,7 @@ fn point(v: Option<&Value>) -> Result<[f64; 2], MapError> {
     }
 }
 
-fn road_id(v: Option<&Value>) -> Result<RoadId, MapError> {
+pub(crate) fn road_id(v: Option<&Value>) -> Result<RoadId, MapError> {
     let a = v
         .and_then(Value::as_array)
         .ok_or_else(|| MapError::Format("missing road".into()))?;
@@ -491,15 +491,16 @@ fn road_id(v: Option<&Value>) -> Result<RoadId, MapError> {
         a.first().and_then(Value::as_str),
         a.get(1).and_then(Value::as_str),
     ) {
-        (Some(f), Some(t)) => Ok(RoadId::new(f, t)),
+        (Some(f), Some(t)) if a.len() == 2 => Ok(RoadId::new(f, t)),
         _ => Err(MapError::Format("road is not [from, to]".into())),
     }
 }
 
-fn lane_index(v: Option<&Value>) -> Result<LaneIndex, MapError> {
+pub(crate) fn lane_index(v: Option<&Value>) -> Result<LaneIndex, MapError> {
     let a = v
         .and_then(Value::as_array)
-        .ok_or_else(|| MapError::Format("missing lane index".into()))?;
+        .filter(|a| a.len() == 3)
+        .ok_or_else(|| MapError::Format("missing lane index [from, to, i]".into()))?;
     match (
         a.first().and_then(Value::as_str),
         a.get(1).and_then(Value::as_str),

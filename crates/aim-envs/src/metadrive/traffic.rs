@@ -1130,11 +1130,42 @@ fn box_penetration(a: &OrientedBox, b: &OrientedBox) -> Option<(Vec2, f64)> {
 /// Extra separation added when pushing overlapping vehicles apart, metres.
 const CONTACT_SLOP: f64 = 1e-3;
 
-/// A crude rigid-body contact response between traffic vehicles (Bullet pushes them apart
-/// upstream, e.g. where lanes merge or cross): overlapping pairs are separated along the
-/// minimum-translation axis in proportion to their inverse masses, and their approach speed
-/// along it is removed by an inelastic impulse at their centres. Broken-down vehicles are
-/// immovable.
+/// The contact response between two overlapping vehicles (Bullet pushes them apart upstream,
+/// e.g. where lanes merge or cross), shared by traffic and the ego: `a` (footprint `fa`) and `b`
+/// (footprint `fb`) are separated along the minimum-translation axis in proportion to their
+/// inverse masses, and their approach speed along it is removed by an inelastic impulse at their
+/// centres. `b = None` is an immovable body (a broken-down car). Returns whether they touched.
+pub fn push_apart(a: &mut Vehicle, fa: &OrientedBox, b: Option<&mut Vehicle>, fb: &OrientedBox) -> bool {
+    let r = fa.bounding_radius() + fb.bounding_radius();
+    if (fb.center - fa.center).norm_sq() > r * r {
+        return false;
+    }
+    let Some((nrm, depth)) = box_penetration(fa, fb) else {
+        return false;
+    };
+    let depth = depth + CONTACT_SLOP;
+    let wa = 1.0 / a.params().mass;
+    let wb = b.as_ref().map_or(0.0, |b| 1.0 / b.params().mass);
+    let share_a = wa / (wa + wb);
+    a.translate([-nrm.x * depth * share_a, -nrm.y * depth * share_a]);
+    let va = Vec2::from(a.state().velocity);
+    let vb = b.as_ref().map_or(Vec2::ZERO, |b| Vec2::from(b.state().velocity));
+    let approach = (va - vb).dot(nrm);
+    let jn = approach / (wa + wb);
+    if approach > 0.0 {
+        a.apply_impulse([-nrm.x * jn, -nrm.y * jn], [fa.center.x, fa.center.y]);
+    }
+    if let Some(b) = b {
+        b.translate([nrm.x * depth * (1.0 - share_a), nrm.y * depth * (1.0 - share_a)]);
+        if approach > 0.0 {
+            b.apply_impulse([nrm.x * jn, nrm.y * jn], [fb.center.x, fb.center.y]);
+        }
+    }
+    true
+}
+
+/// Contacts among traffic vehicles ([`push_apart`]); broken-down vehicles (`blockers`) are
+/// immovable, and parked pairs are left alone.
 fn resolve_contacts(vehicles: &mut [TrafficVehicle], blockers: &[OrientedBox]) -> u64 {
     let n = vehicles.len();
     let mut contacts = 0;
@@ -1143,72 +1174,21 @@ fn resolve_contacts(vehicles: &mut [TrafficVehicle], blockers: &[OrientedBox]) -
             continue;
         }
         for j in i + 1..n {
-            if vehicles[j].state == TrafficState::Removed {
-                continue;
-            }
-            if vehicles[i].state == TrafficState::Parked
-                && vehicles[j].state == TrafficState::Parked
+            if vehicles[j].state == TrafficState::Removed
+                || (vehicles[i].state == TrafficState::Parked && vehicles[j].state == TrafficState::Parked)
             {
                 continue;
             }
-            let (a, b) = (vehicles[i].footprint(), vehicles[j].footprint());
-            let r = a.bounding_radius() + b.bounding_radius();
-            if (b.center - a.center).norm_sq() > r * r {
-                continue;
-            }
-            let Some((nrm, depth)) = box_penetration(&a, &b) else {
-                continue;
-            };
-            let depth = depth + CONTACT_SLOP;
-            contacts += 1;
-            let (ma, mb) = (
-                vehicles[i].vehicle.params().mass,
-                vehicles[j].vehicle.params().mass,
-            );
-            let (wa, wb) = (1.0 / ma, 1.0 / mb);
-            let share_a = wa / (wa + wb);
-            vehicles[i]
-                .vehicle
-                .translate([-nrm.x * depth * share_a, -nrm.y * depth * share_a]);
-            vehicles[j].vehicle.translate([
-                nrm.x * depth * (1.0 - share_a),
-                nrm.y * depth * (1.0 - share_a),
-            ]);
-            let va = Vec2::from(vehicles[i].vehicle.state().velocity);
-            let vb = Vec2::from(vehicles[j].vehicle.state().velocity);
-            let approach = (va - vb).dot(nrm);
-            if approach > 0.0 {
-                let jn = approach / (wa + wb);
-                let (pa, pb) = (a.center, b.center);
-                vehicles[i]
-                    .vehicle
-                    .apply_impulse([-nrm.x * jn, -nrm.y * jn], [pa.x, pa.y]);
-                vehicles[j]
-                    .vehicle
-                    .apply_impulse([nrm.x * jn, nrm.y * jn], [pb.x, pb.y]);
-            }
+            let (fa, fb) = (vehicles[i].footprint(), vehicles[j].footprint());
+            let (head, tail) = vehicles.split_at_mut(j);
+            contacts += push_apart(&mut head[i].vehicle, &fa, Some(&mut tail[0].vehicle), &fb) as u64;
         }
         if vehicles[i].state != TrafficState::Driving {
             continue;
         }
         for b in blockers {
-            let a = vehicles[i].footprint();
-            let Some((nrm, depth)) = box_penetration(&a, b) else {
-                continue;
-            };
-            let depth = depth + CONTACT_SLOP;
-            contacts += 1;
-            vehicles[i]
-                .vehicle
-                .translate([-nrm.x * depth, -nrm.y * depth]);
-            let va = Vec2::from(vehicles[i].vehicle.state().velocity);
-            let approach = va.dot(nrm);
-            if approach > 0.0 {
-                let jn = approach * vehicles[i].vehicle.params().mass;
-                vehicles[i]
-                    .vehicle
-                    .apply_impulse([-nrm.x * jn, -nrm.y * jn], [a.center.x, a.center.y]);
-            }
+            let fa = vehicles[i].footprint();
+            contacts += push_apart(&mut vehicles[i].vehicle, &fa, None, b) as u64;
         }
     }
     contacts
