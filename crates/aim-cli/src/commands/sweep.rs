@@ -89,6 +89,16 @@ fn parse_methods(s: &str) -> anyhow::Result<Vec<String>> {
     Ok(methods)
 }
 
+/// Where a method's runs fall in the longest-first schedule: the methods that train networks on
+/// every step of up to 5 x budget steps first (Thrifty-DAgger's twin critics, AIM's proxy Q),
+/// the ensembles trained on expert steps next, the human-gated runs of `budget` steps last.
+fn expected_cost_rank(method: &str) -> usize {
+    ["thrifty-dagger", "aim-reward", "aim", "aim-no-td", "ensemble-dagger", "pvp", "hg-dagger", "bc"]
+        .iter()
+        .position(|m| *m == method)
+        .unwrap_or(0)
+}
+
 fn run_dir(out: &Path, method: &str, env: &str, seed: u64) -> PathBuf {
     out.join(format!("{method}__{env}__{seed}"))
 }
@@ -131,7 +141,10 @@ pub fn run(args: SweepArgs) -> anyhow::Result<ExitCode> {
         None => None,
     };
 
-    let pairs: Vec<(String, u64)> = spec.methods.iter().flat_map(|m| spec.seeds.iter().map(move |&s| (m.clone(), s))).collect();
+    // Longest runs first, so the cores finish together (the table keeps the given order).
+    let mut pairs: Vec<(String, u64)> = spec.methods.iter().flat_map(|m| spec.seeds.iter().map(move |&s| (m.clone(), s))).collect();
+    let table_order = pairs.clone();
+    pairs.sort_by_key(|(m, _)| expected_cost_rank(m));
     let jobs = args.jobs.map(|j| j as usize).unwrap_or_else(|| std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1));
     let exe = std::env::current_exe().context("cannot find the aim executable")?;
     let next = AtomicUsize::new(0);
@@ -172,7 +185,7 @@ pub fn run(args: SweepArgs) -> anyhow::Result<ExitCode> {
         anyhow::bail!("{} run(s) failed (rerun the same command to resume):\n{}", failures.len(), failures.join("\n"));
     }
     let mut summaries = Vec::new();
-    for (method, seed) in &pairs {
+    for (method, seed) in &table_order {
         let p = run_dir(&args.out, method, &spec.env, *seed).join("summary.json");
         let text = std::fs::read_to_string(&p).with_context(|| format!("cannot read `{}`", p.display()))?;
         summaries.push(serde_json::from_str::<Summary>(&text).with_context(|| format!("`{}`", p.display()))?);

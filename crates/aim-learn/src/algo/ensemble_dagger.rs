@@ -18,9 +18,9 @@
 //!    once at the end of the warm-up.
 //! 3. Loop: the agent acts while Var(a_r) <= chi. Otherwise the expert takes over and keeps
 //!    control until ||a_r - a_h||^2 <= eps (discrete: a_r = a_h); the agreeing step is still
-//!    the expert's, as in AIM. Expert steps go to B_h, agent steps to B_r; after every step each
-//!    member takes `grad_steps` BC steps (Eq. 9) on its bootstrap, as HG-DAgger trains at every
-//!    step.
+//!    the expert's, as in AIM. Expert steps go to B_h, agent steps to B_r; after every expert step
+//!    each member takes `grad_steps` BC steps (Eq. 9) on its bootstrap, as AIM trains pi_r
+//!    (Alg. 2; `policy_on_agent_steps` also trains after agent steps).
 //!
 //! Which of Menda's two rules: the agent acts in Menda et al. only while both the doubt rule
 //! Var <= chi and the discrepancy rule ||a_r - a_h|| <= tau hold. The discrepancy rule needs a_h
@@ -53,11 +53,15 @@ pub struct EnsembleDaggerConfig {
     /// Menda's discrepancy rule: also hand over where ||a_r - a_h||^2 > tau, with the expert
     /// watching every step (all steps expert-involved). None in the AIM comparison.
     pub tau: Option<f64>,
+    /// Also train the ensemble after agent steps, when B_h did not grow. The default trains it
+    /// after each expert step only, as AIM trains pi_r (Alg. 2): the paper trains the policy
+    /// the same way in every method to compare the intervention criteria alone.
+    pub policy_on_agent_steps: bool,
 }
 
 impl Default for EnsembleDaggerConfig {
     fn default() -> Self {
-        Self { members: 5, warmup_steps: None, chi: None, tau: None }
+        Self { members: 5, warmup_steps: None, chi: None, tau: None, policy_on_agent_steps: false }
     }
 }
 
@@ -154,9 +158,14 @@ impl Method for EnsembleDagger {
         }
     }
 
-    fn after_step(&mut self, l: &mut Learner, _control: Control) -> Losses {
-        // Every member: grad_steps BC steps on its bootstrap of B_h (Eq. 9).
-        let policy = self.ensemble.train(&l.human, l.batch_size, l.grad_steps, &mut l.rng);
+    fn after_step(&mut self, l: &mut Learner, control: Control) -> Losses {
+        // After each expert step (B_h grew), every member: grad_steps BC steps on its bootstrap
+        // of B_h (Eq. 9), as AIM trains pi_r in Alg. 2.
+        let policy = if control.expert_acts || self.cfg.policy_on_agent_steps {
+            self.ensemble.train(&l.human, l.batch_size, l.grad_steps, &mut l.rng)
+        } else {
+            None
+        };
         if let Phase::WarmUp { steps } = &mut self.phase {
             *steps += 1;
             if *steps >= self.cfg.warmup_steps.unwrap_or(0) {
@@ -292,6 +301,19 @@ mod tests {
         m.cfg.chi = Some(f64::MAX);
         assert_eq!(m.gate(&l, &[0.0; 3], &[0.0, 0.0], &[0.2, 0.0], false), Control { expert_acts: false, expert_involved: true });
         assert_eq!(m.gate(&l, &[0.0; 3], &[0.0, 0.0], &[0.5, 0.0], false), Control { expert_acts: true, expert_involved: true });
+    }
+
+    #[test]
+    fn the_ensemble_trains_after_expert_steps_only_unless_asked() {
+        let mut l = learner();
+        let mut m = method(&l, None);
+        m.phase = Phase::RobotGated { takeover: false };
+        let agent = Control { expert_acts: false, expert_involved: false };
+        let expert = Control { expert_acts: true, expert_involved: true };
+        assert!(m.after_step(&mut l, agent).policy.is_none(), "B_h did not grow: no BC step");
+        assert!(m.after_step(&mut l, expert).policy.is_some());
+        m.cfg.policy_on_agent_steps = true;
+        assert!(m.after_step(&mut l, agent).policy.is_some());
     }
 
     fn tiny(seed: u64) -> TrainConfig {

@@ -23,8 +23,9 @@
 //!    else where safety(s, a_r) < eps_H (risk); a takeover, including the step that starts it,
 //!    ends at the expert step where ||a_r - a_h||^2 <= beta_R and safety(s, a_r) > eps_R (that
 //!    step is still the expert's, as in Hoque's code and AIM). Expert steps are the
-//!    expert-involved ones. After every step: BC for every member, one `grad_steps` round of
-//!    the risk critics.
+//!    expert-involved ones. After every expert step: BC for every member (as AIM trains pi_r,
+//!    Alg. 2; `policy_on_agent_steps` also after agent steps); after every step: one
+//!    `grad_steps` round of the risk critics.
 //! 4. Every `update_every` (25) steps after the warm-up, once B_r holds that many states:
 //!    beta_H = the (1 - delta_1) quantile of novelty, eps_H = the delta_2 quantile of safety,
 //!    eps_R = the median safety, over the robot states B_r (all, or a uniform sample of
@@ -81,6 +82,10 @@ pub struct ThriftyDaggerConfig {
     pub threshold_sample: usize,
     /// The risk criterion (Q_risk); false: novelty only, the switch back on discrepancy alone.
     pub risk: bool,
+    /// Also train the ensemble after agent steps, when B_h did not grow. The default trains it
+    /// after each expert step only, as AIM trains pi_r (Alg. 2); the risk critics, which learn
+    /// from all data, train after every step either way.
+    pub policy_on_agent_steps: bool,
 }
 
 impl Default for ThriftyDaggerConfig {
@@ -96,6 +101,7 @@ impl Default for ThriftyDaggerConfig {
             pos_fraction: 0.1,
             threshold_sample: 1024,
             risk: true,
+            policy_on_agent_steps: false,
         }
     }
 }
@@ -337,8 +343,12 @@ impl Method for ThriftyDagger {
         }
     }
 
-    fn after_step(&mut self, l: &mut Learner, _control: Control) -> Losses {
-        let policy = self.ensemble.train(&l.human, l.batch_size, l.grad_steps, &mut l.rng);
+    fn after_step(&mut self, l: &mut Learner, control: Control) -> Losses {
+        let policy = if control.expert_acts || self.cfg.policy_on_agent_steps {
+            self.ensemble.train(&l.human, l.batch_size, l.grad_steps, &mut l.rng)
+        } else {
+            None
+        };
         let proxy_q = if self.cfg.risk {
             let total: f32 = (0..l.grad_steps).map(|_| self.critic_step(l)).sum();
             Some(total / l.grad_steps as f32)
@@ -579,6 +589,20 @@ mod tests {
         assert_eq!(m.thresholds().beta_h, quantile(&nov, 0.95).unwrap() as f64);
         assert_eq!(m.thresholds().eps_r, quantile(&m.safety(&l.novice.obs, &a), 0.5).unwrap() as f64);
         assert!(matches!(m.phase, Phase::RobotGated { since_update: 0, .. }));
+    }
+
+    #[test]
+    fn the_ensemble_trains_after_expert_steps_and_the_critics_after_every_step() {
+        let mut l = learner();
+        let mut m = method();
+        m.phase = Phase::RobotGated { takeover: false, since_update: 0 };
+        let agent = Control { expert_acts: false, expert_involved: false };
+        let losses = m.after_step(&mut l, agent);
+        assert!(losses.policy.is_none() && losses.proxy_q.is_some(), "{losses:?}");
+        let losses = m.after_step(&mut l, Control { expert_acts: true, expert_involved: true });
+        assert!(losses.policy.is_some() && losses.proxy_q.is_some());
+        m.cfg.policy_on_agent_steps = true;
+        assert!(m.after_step(&mut l, agent).policy.is_some());
     }
 
     fn tiny(seed: u64) -> TrainConfig {
