@@ -566,6 +566,13 @@ impl NativeCnn {
         let mut out = vec![0.0f32; batch * self.n];
         if batch < 64 {
             forward_rows(&self.packed, x, &mut out);
+        } else if rayon::current_num_threads() == 1 {
+            // One thread: run the chunks here, not through the pool (each hand-off to a pool
+            // thread costs a futex wake; measured 13% of an AIM run at --threads 1).
+            let rows = batch.div_ceil(N_CHUNKS);
+            for (o, xs) in out.chunks_mut(rows * self.n).zip(x.chunks(rows * per)) {
+                forward_rows(&self.packed, xs, o);
+            }
         } else {
             let rows = batch.div_ceil(N_CHUNKS);
             out.par_chunks_mut(rows * self.n)
@@ -583,17 +590,18 @@ impl NativeCnn {
         loss.check(batch, self.n);
         let rows = batch.div_ceil(N_CHUNKS);
         let packed = &self.packed;
-        let losses: Vec<f64> = self
-            .chunk_grads
-            .par_iter_mut()
-            .enumerate()
-            .map(|(ci, g)| {
-                *g = PackedGrad::zeros(packed.c, packed.n);
-                let start = (ci * rows).min(batch);
-                let len = rows.min(batch - start);
-                train_rows(packed, x, start, len, batch, loss, g)
-            })
-            .collect();
+        let chunk = |(ci, g): (usize, &mut PackedGrad)| {
+            *g = PackedGrad::zeros(packed.c, packed.n);
+            let start = (ci * rows).min(batch);
+            let len = rows.min(batch - start);
+            train_rows(packed, x, start, len, batch, loss, g)
+        };
+        // The same chunks in the same order either way; one thread runs them here.
+        let losses: Vec<f64> = if rayon::current_num_threads() == 1 {
+            self.chunk_grads.iter_mut().enumerate().map(chunk).collect()
+        } else {
+            self.chunk_grads.par_iter_mut().enumerate().map(chunk).collect()
+        };
         let (first, rest) = self.chunk_grads.split_first_mut().unwrap();
         for g in rest.iter() {
             first.add(g);
