@@ -166,7 +166,10 @@ impl TrainConfig {
             self.aim.td = false;
         }
         if self.method == "pvp" && self.pvp.actor == PvpActor::QGreedy && !spaces.discrete() {
-            return Err(TrainError::Config("`pvp.actor`: `q-greedy` needs discrete actions (the TD3-style actor of continuous PVP is not implemented)".into()));
+            return Err(TrainError::Config("`pvp.actor`: `q-greedy` needs discrete actions (for continuous ones: `td3`)".into()));
+        }
+        if self.method == "pvp" && self.pvp.actor == PvpActor::Td3 && spaces.discrete() {
+            return Err(TrainError::Config("`pvp.actor`: `td3` needs continuous actions (for discrete ones: `q-greedy`)".into()));
         }
         self.validate()?;
         Ok(self)
@@ -831,6 +834,26 @@ mod tests {
     }
 
     #[test]
+    fn pvp_td3_actor_trains_the_policy_through_q_on_continuous_actions() {
+        let cfg = || {
+            let mut c = TrainConfig::new("MetaDrive-Toy-v0", "pvp");
+            c.budget = 60;
+            c.eval_every = 30;
+            c.eval_episodes = 1;
+            c.batch_size = Some(16);
+            c.pvp.actor = PvpActor::Td3;
+            c
+        };
+        let (a, b) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+        let sa = start(cfg(), &a.path().join("r"), &mut |_| true).unwrap();
+        let sb = start(cfg(), &b.path().join("r"), &mut |_| true).unwrap();
+        assert_eq!(Summary { wall_s: 0.0, ..sa }, Summary { wall_s: 0.0, ..sb });
+        let rows = read_rows(&a.path().join("r"));
+        // The policy loss is the actor's -mean Q, reported once training has begun.
+        assert!(rows.iter().skip(1).all(|r| r.policy_loss.is_some() && r.proxy_q_loss.is_some()), "{rows:?}");
+    }
+
+    #[test]
     fn method_options_appear_in_the_resolved_config() {
         let d = tempfile::tempdir().unwrap();
         start(tiny("aim-no-td", 0), &d.path().join("r"), &mut |p| p.total_steps < 1).unwrap_err();
@@ -842,6 +865,10 @@ mod tests {
         c.pvp.actor = PvpActor::QGreedy;
         let e = Run::new(c).err().unwrap().to_string();
         assert!(e.contains("`pvp.actor`"), "{e}");
+        let mut c = TrainConfig::new("MiniGrid-MultiRoom-N2-S4-v0", "pvp");
+        c.pvp.actor = PvpActor::Td3;
+        let e = Run::new(c).err().unwrap().to_string();
+        assert!(e.contains("`pvp.actor`") && e.contains("continuous"), "{e}");
         let e = toml::from_str::<TrainConfig>("env = \"x\"\nmethod = \"pvp\"\n[pvp]\ntua = 0.1\n").unwrap_err().to_string();
         assert!(e.contains("tua"), "{e}");
     }

@@ -37,15 +37,15 @@
 //!
 //! The original PVP trains the policy from Q instead of by BC. For discrete actions that is the
 //! DQN form, `actor = "q-greedy"`: pi_r(s) = argmax_a Q(s, a), pi_r being replaced by a copy of Q
-//! after every update. The TD3-style actor of continuous PVP (maximise Q(s, mu_r(s)) through
-//! dQ/da) is not offered: the network API ([`crate::nets`]) computes parameter gradients of its
-//! own losses only, not the gradient of Q with respect to its action input, nor a policy step on
-//! an external output gradient. The authors' simulated expert took over when the density of a_r
+//! after every update. For continuous actions it is the TD3-style actor, `actor = "td3"`: after
+//! the Q steps, `grad_steps` actor steps maximise mean Q(s, mu_r(s)) over states of B_h u B_r
+//! through dQ/da (PVP's TD3 actor loss -Q(s, mu(s)), [`crate::nets::PolicyMlp::actor_step`]).
+//! The authors' simulated expert took over when the density of a_r
 //! under its Gaussian fell below 1 - free_level (0.95); ours are deterministic, so the gate is f.
 
 use super::{Learner, Losses, Method};
 use crate::agent::{Policy, QLabel, QNet};
-use crate::buffer::{sample_balanced, sample_union_marked};
+use crate::buffer::{sample_balanced, sample_union, sample_union_marked};
 use crate::gate::{action_differs, Control};
 
 /// PVP's hyperparameters; defaults from the AIM paper's PVP tables and PVP's code.
@@ -63,7 +63,8 @@ pub struct PvpConfig {
     /// Clip TD targets to [-1, 1], the label range (AIM's remedy for the max over unlabelled
     /// actions; PVP does not clip).
     pub clip_td: bool,
-    /// How pi_r is trained: `bc` on B_h (the AIM comparison) or `q-greedy` (discrete only).
+    /// How pi_r is trained: `bc` on B_h (the AIM comparison), `q-greedy` (discrete only) or
+    /// `td3` (continuous only).
     pub actor: PvpActor,
 }
 
@@ -76,6 +77,8 @@ pub enum PvpActor {
     Bc,
     /// pi_r(s) = argmax_a Q(s, a) (PVP-DQN; discrete actions only).
     QGreedy,
+    /// mu_r maximises Q(s, mu_r(s)) through dQ/da (PVP-TD3; continuous actions only).
+    Td3,
 }
 
 impl Default for PvpConfig {
@@ -131,6 +134,21 @@ impl Pvp {
         let loss = self.proxy_q.fit(&batch.obs, &labels);
         self.target_q.soft_update(&self.proxy_q, self.cfg.tau as f32);
         loss
+    }
+
+    /// `actor = "td3"`: `grad_steps` steps of the actor loss -mean Q(s, mu_r(s)) over states
+    /// of B_h u B_r; returns that loss (None for discrete actions or no data).
+    fn actor_steps(&self, l: &mut Learner) -> Option<f32> {
+        let (Policy::Mlp(pi), QNet::Mlp(q)) = (&mut l.policy, &self.proxy_q) else { return None };
+        let mut total = 0.0;
+        for _ in 0..l.grad_steps {
+            let batch = sample_union(&l.human, &l.novice, l.batch_size, &mut l.rng);
+            if batch.is_empty() {
+                return None;
+            }
+            total -= pi.actor_step(&batch.obs, q);
+        }
+        Some(total / l.grad_steps as f32)
     }
 
     /// `actor = "q-greedy"`: pi_r becomes a copy of Q, acting by argmax_a Q(s, a).
@@ -203,6 +221,7 @@ impl Method for Pvp {
                 self.copy_q_into_policy(l);
                 None
             }
+            PvpActor::Td3 => self.actor_steps(l),
         };
         Losses { policy, proxy_q }
     }

@@ -97,6 +97,10 @@ fn loss_tensor(y: Tensor<2>, loss: &Loss, dev: &Device) -> Tensor<1> {
             let w = Tensor::<2>::from_data(TensorData::new(weights.to_vec(), [batch, out]), dev);
             ((y - t).square() * w).sum()
         }
+        Loss::OutputGrad { dy } => {
+            let g = Tensor::<2>::from_data(TensorData::new(dy.to_vec(), [batch, out]), dev);
+            (y * g).sum()
+        }
     }
 }
 

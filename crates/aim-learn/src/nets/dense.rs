@@ -347,6 +347,39 @@ impl NativeMlp {
         total
     }
 
+    /// The gradient with respect to the inputs `x` (`[batch, in]`) of `sum_ij dout[i, j] *
+    /// y[i, j]`, `y` the outputs after the output activation: `dout` backpropagated to the
+    /// input, the parameters untouched (for dQ/da, the TD3-style actor's gradient).
+    pub fn input_grad(&self, x: &[f32], batch: usize, dout: &[f32]) -> Vec<f32> {
+        let nl = self.n_layers();
+        assert_eq!(x.len(), batch * self.dims[0], "input length is not batch x {}", self.dims[0]);
+        assert_eq!(dout.len(), batch * self.dims[nl], "output gradient is not batch x {}", self.dims[nl]);
+        let mut acts = vec![Vec::new(); nl];
+        self.forward_into(x, batch, &mut acts);
+        let mut dz = dout.to_vec();
+        if self.out_act == OutAct::Tanh {
+            for (d, &v) in dz.iter_mut().zip(&acts[nl - 1]) {
+                *d *= 1.0 - v * v;
+            }
+        }
+        let mut dh = Vec::new();
+        for l in (0..nl).rev() {
+            let (n_in, n_o) = (self.dims[l], self.dims[l + 1]);
+            // dH = dZ W, then (below the first layer) through the ReLU.
+            dh.clear();
+            dh.resize(batch * n_in, 0.0);
+            let w = self.params.get(2 * l);
+            unsafe {
+                matmul(batch, n_in, n_o, dh.as_mut_ptr(), n_in, false, dz.as_ptr(), n_o, 1, w.as_ptr(), n_in, 1);
+            }
+            if l > 0 {
+                relu_mask(&mut dh, &acts[l - 1]);
+            }
+            std::mem::swap(&mut dz, &mut dh);
+        }
+        dz
+    }
+
     /// Gradient of the last [`NativeMlp::loss_and_grad`].
     #[cfg(test)]
     pub fn grad(&self) -> &[f32] {

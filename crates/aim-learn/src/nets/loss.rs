@@ -21,6 +21,10 @@ pub(crate) enum Loss<'a> {
     /// `sum_ij weights[i, j] * (y[i, j] - targets[i, j])^2`; targets and weights `[batch, out]`
     /// (several outputs of one sample regressed in one forward pass).
     MaskedSq { targets: &'a [f32], weights: &'a [f32] },
+    /// A given gradient `d loss / d y` (`[batch, out]`, after the output activation), for a
+    /// network trained through another one (the TD3-style actor: `-dQ/da / batch`). The value
+    /// reported is `sum_ij dy[i, j] * y[i, j]`, the linear loss whose gradient this is.
+    OutputGrad { dy: &'a [f32] },
 }
 
 impl Loss<'_> {
@@ -52,6 +56,7 @@ impl Loss<'_> {
                 assert_eq!(targets.len(), batch * out, "need batch {batch} x {out} targets");
                 assert_eq!(weights.len(), batch * out, "need batch {batch} x {out} weights");
             }
+            Loss::OutputGrad { dy } => assert_eq!(dy.len(), batch * out, "need batch {batch} x {out} output gradients"),
         }
     }
 
@@ -106,6 +111,11 @@ impl Loss<'_> {
                     l += (w[j] * e * e) as f64;
                 }
                 l
+            }
+            Loss::OutputGrad { dy: given } => {
+                let g = &given[i * out..(i + 1) * out];
+                dy.copy_from_slice(g);
+                g.iter().zip(y).map(|(&a, &b)| (a * b) as f64).sum()
             }
         }
     }

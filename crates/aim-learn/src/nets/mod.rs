@@ -168,6 +168,14 @@ impl MlpCore {
         }
     }
 
+    /// See [`NativeMlp::input_grad`]; the burn engine computes it on a native copy.
+    fn input_grad(&self, x: &[f32], batch: usize, dout: &[f32]) -> Vec<f32> {
+        match self {
+            MlpCore::Native(m) => m.input_grad(x, batch, dout),
+            MlpCore::Burn(m, _) => NativeMlp::new(m.dims(), m.out_act(), self.params(), m.adam_cfg()).input_grad(x, batch, dout),
+        }
+    }
+
     fn params(&self) -> ParamSet {
         match self {
             MlpCore::Native(m) => m.params.clone(),
@@ -266,6 +274,19 @@ impl PolicyMlp {
         self.core.step(obs, b, &Loss::Mse { target })
     }
 
+    /// One Adam step of the TD3-style actor (Fujimoto et al. 2018, continuous PVP): maximise
+    /// `mean_i Q(s_i, pi(s_i))` by the chain rule through `dQ/da`. Returns that mean before the
+    /// step.
+    pub fn actor_step(&mut self, obs: &[f32], q: &QMlp) -> f32 {
+        let b = batch_of(obs.len(), self.cfg.obs_dim, "observations");
+        let a = self.core.forward(obs, b);
+        let mean_q = q.forward(obs, &a).iter().sum::<f32>() / b as f32;
+        // d(-mean Q)/da, handed to the policy as its output gradient.
+        let dy: Vec<f32> = q.action_grad(obs, &a).iter().map(|g| -g / b as f32).collect();
+        self.core.step(obs, b, &Loss::OutputGrad { dy: &dy });
+        mean_q
+    }
+
     /// Copy of the weights.
     pub fn params(&self) -> ParamSet {
         self.core.params()
@@ -329,6 +350,14 @@ impl QMlp {
     pub fn forward(&self, obs: &[f32], actions: &[f32]) -> Vec<f32> {
         let (x, b) = self.concat(obs, actions);
         self.core.forward(&x, b)
+    }
+
+    /// `dQ(s_i, a_i) / da_i` for a batch, `[batch, act_dim]`.
+    pub fn action_grad(&self, obs: &[f32], actions: &[f32]) -> Vec<f32> {
+        let (x, b) = self.concat(obs, actions);
+        let (od, ad) = (self.cfg.obs_dim, self.cfg.act_dim);
+        let g = self.core.input_grad(&x, b, &vec![1.0; b]);
+        g.chunks_exact(od + ad).flat_map(|row| row[od..].to_vec()).collect()
     }
 
     /// One Adam step on `sum_i weights[i] * (Q(s_i, a_i) - targets[i])^2`.

@@ -409,6 +409,71 @@ fn qmlp_regresses_and_soft_updates() {
     assert_eq!(target.forward(&obs, &acts), q.forward(&obs, &acts));
 }
 
+#[test]
+fn dq_da_matches_finite_differences_on_both_engines() {
+    for engine in [Engine::Native, Engine::Burn] {
+        let cfg = MlpConfig::new(5, 2).with_hidden(&[16, 16]).with_engine(engine);
+        let q = QMlp::new(&cfg, 9);
+        let obs = uniform(70, 4 * 5, -1.0, 1.0);
+        let acts = uniform(71, 4 * 2, -1.0, 1.0);
+        let g = q.action_grad(&obs, &acts);
+        assert_eq!(g.len(), 8);
+        // Forward and backward differences; where they disagree a ReLU kink lies within h of
+        // the point and no difference quotient is its derivative: such entries are skipped.
+        let h = 1e-3f32;
+        let q_at = |k: usize, d: f32| {
+            let mut a = acts.clone();
+            a[k] += d;
+            q.forward(&obs, &a)[k / 2] // only row k / 2 moves
+        };
+        let mut checked = 0;
+        for k in 0..8 {
+            let (fwd, bwd) = ((q_at(k, h) - q_at(k, 0.0)) / h, (q_at(k, 0.0) - q_at(k, -h)) / h);
+            if (fwd - bwd).abs() > 1e-3 {
+                continue;
+            }
+            checked += 1;
+            let central = 0.5 * (fwd + bwd);
+            assert!((central - g[k]).abs() <= 1e-3 + 1e-2 * central.abs(), "{engine:?} dQ/da[{k}]: {} vs finite difference {central}", g[k]);
+        }
+        assert!(checked >= 6, "{engine:?}: only {checked} of 8 entries away from a kink");
+        // One row alone gives the same gradient as in the batch.
+        assert_eq!(q.action_grad(&obs[5..10], &acts[2..4]), g[2..4].to_vec());
+    }
+}
+
+#[test]
+fn output_gradient_loss_matches_burn() {
+    let (dims, batch) = ([6usize, 8, 3], 5);
+    let x = uniform(72, batch * 6, -1.0, 1.0);
+    let dy = uniform(73, batch * 3, -1.0, 1.0);
+    check_mlp_against_burn(&dims, OutAct::Tanh, batch, Loss::OutputGrad { dy: &dy }, &x);
+}
+
+#[test]
+fn the_td3_actor_climbs_q() {
+    // Q(s, a) = -(a_0 - 0.5)^2 - (a_1 + 0.3)^2, fitted; the actor should move towards (0.5, -0.3).
+    let qcfg = MlpConfig::new(3, 2).with_hidden(&[64, 64]).with_lr(3e-3);
+    let mut q = QMlp::new(&qcfg, 1);
+    let obs = uniform(74, 256 * 3, -1.0, 1.0);
+    let acts = uniform(75, 256 * 2, -1.0, 1.0);
+    let y: Vec<f32> = acts.chunks(2).map(|a| -(a[0] - 0.5).powi(2) - (a[1] + 0.3).powi(2)).collect();
+    let w = vec![1.0 / 256.0; 256];
+    for _ in 0..1500 {
+        q.q_regression_step(&obs, &acts, &y, &w);
+    }
+    let mut pi = PolicyMlp::new(&MlpConfig::new(3, 2).with_hidden(&[32, 32]).with_lr(3e-3), 2);
+    let first = pi.actor_step(&obs, &q);
+    let mut last = first;
+    for _ in 0..300 {
+        last = pi.actor_step(&obs, &q);
+    }
+    let a = pi.forward(&obs);
+    let mean = |j: usize| a.chunks(2).map(|r| r[j]).sum::<f32>() / 256.0;
+    assert!(last > first + 0.05, "mean Q {first} -> {last}");
+    assert!((mean(0) - 0.5).abs() < 0.15 && (mean(1) + 0.3).abs() < 0.15, "actions ({}, {})", mean(0), mean(1));
+}
+
 // ---------------------------------------------------------------- safetensors
 
 fn tmp(name: &str) -> std::path::PathBuf {
