@@ -281,6 +281,17 @@ mod tests {
     use super::*;
 
     #[test]
+    fn every_method_has_a_place_in_the_longest_first_schedule() {
+        let methods = aim_learn::algo::METHODS;
+        let mut ranks: Vec<usize> = methods.iter().map(|m| expected_cost_rank(m)).collect();
+        ranks.sort_unstable();
+        ranks.dedup();
+        assert_eq!(ranks.len(), methods.len(), "two methods share a rank: {methods:?}");
+        assert!(expected_cost_rank("thrifty-dagger") < expected_cost_rank("aim"));
+        assert!(expected_cost_rank("aim") < expected_cost_rank("bc"));
+    }
+
+    #[test]
     fn seeds_parse() {
         assert_eq!(parse_seeds("0-4").unwrap(), vec![0, 1, 2, 3, 4]);
         assert_eq!(parse_seeds("3,1").unwrap(), vec![3, 1]);
