@@ -755,6 +755,33 @@ pub fn evaluate_checkpoint(cfg: TrainConfig, path: &Path, episodes: u64, seed_st
     Ok((r, cfg))
 }
 
+/// Checks shared by the methods' tests.
+#[cfg(test)]
+pub(crate) mod test_support {
+    use super::*;
+
+    /// Trains `cfg()` twice (the same summary), interrupts a third copy after 120 steps and
+    /// resumes it (the same summary again), and re-evaluates the last checkpoint (the run's last
+    /// figures). Returns the summary and the directory holding the first run (as `r/`).
+    pub(crate) fn deterministic_resumable_run(cfg: impl Fn() -> TrainConfig) -> (Summary, tempfile::TempDir) {
+        let a = tempfile::tempdir().unwrap();
+        let full = start(cfg(), &a.path().join("r"), &mut |_| true).unwrap();
+        let b = tempfile::tempdir().unwrap();
+        let again = start(cfg(), &b.path().join("r"), &mut |_| true).unwrap();
+        assert_eq!(Summary { wall_s: 0.0, ..full.clone() }, Summary { wall_s: 0.0, ..again });
+        assert!(full.total_steps > full.expert_involved_steps, "the agent drove some steps: {full:?}");
+        let dir = b.path().join("cut");
+        let err = start(cfg(), &dir, &mut |p| p.total_steps < 120).unwrap_err();
+        assert!(matches!(err, TrainError::Interrupted));
+        let resumed = resume(&dir, &mut |_| true).unwrap();
+        assert_eq!(Summary { wall_s: 0.0, ..resumed }, Summary { wall_s: 0.0, ..full.clone() });
+        let run = load_config(&a.path().join("r")).unwrap();
+        let (r, _) = evaluate_checkpoint(run, &a.path().join("r/last.safetensors"), 2, None).unwrap();
+        assert_eq!((r.success_rate, r.mean_return), (full.last.success_rate, full.last.mean_return));
+        (full, a)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -228,7 +228,7 @@ mod tests {
     use super::*;
     use crate::agent::Spaces;
     use crate::buffer::{Buffer, Transition};
-    use crate::train::{resume, start, Summary, TrainConfig, TrainError};
+    use crate::train::TrainConfig;
     use aim_envs::rng::Pcg64;
 
     fn learner() -> Learner {
@@ -331,21 +331,10 @@ mod tests {
 
     #[test]
     fn runs_are_deterministic_resume_exactly_and_checkpoints_hold_the_ensemble() {
-        let a = tempfile::tempdir().unwrap();
-        let full = start(tiny(2), &a.path().join("r"), &mut |_| true).unwrap();
-        let b = tempfile::tempdir().unwrap();
-        let again = start(tiny(2), &b.path().join("r"), &mut |_| true).unwrap();
-        assert_eq!(Summary { wall_s: 0.0, ..full.clone() }, Summary { wall_s: 0.0, ..again });
-        assert!(full.total_steps > full.expert_involved_steps, "the agent drove some steps: {full:?}");
-        let dir = b.path().join("cut");
-        let err = start(tiny(2), &dir, &mut |p| p.total_steps < 120).unwrap_err();
-        assert!(matches!(err, TrainError::Interrupted));
-        let resumed = resume(&dir, &mut |_| true).unwrap();
-        assert_eq!(Summary { wall_s: 0.0, ..resumed }, Summary { wall_s: 0.0, ..full.clone() });
-        // The last checkpoint is the ensemble and evaluates to the run's last figures.
-        let cfg = crate::train::load_config(&a.path().join("r")).unwrap();
-        let (r, _) = crate::train::evaluate_checkpoint(cfg.clone(), &a.path().join("r/last.safetensors"), 2, None).unwrap();
-        assert_eq!((r.success_rate, r.mean_return), (full.last.success_rate, full.last.mean_return));
+        // Same runs, exact resume, and the last checkpoint is the ensemble (it evaluates to the
+        // run's last figures)...
+        let (_, a) = crate::train::test_support::deterministic_resumable_run(|| tiny(2));
+        // ...not a single policy's file.
         let mut p = Policy::new(&Spaces { obs_dim: 147, grid_channels: Some(3), n_actions: Some(4), act_dim: 1 }, 1e-4, 0);
         assert!(p.load(&a.path().join("r/last.safetensors")).is_err(), "not a single policy's file");
     }

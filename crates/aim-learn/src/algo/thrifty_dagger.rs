@@ -447,7 +447,7 @@ impl Method for ThriftyDagger {
 mod tests {
     use super::*;
     use crate::buffer::{Buffer, Transition};
-    use crate::train::{resume, start, Summary, TrainConfig, TrainError};
+    use crate::train::TrainConfig;
     use aim_envs::rng::Pcg64;
 
     fn spaces() -> Spaces {
@@ -620,19 +620,6 @@ mod tests {
 
     #[test]
     fn runs_are_deterministic_resume_exactly_and_checkpoints_hold_the_ensemble() {
-        let a = tempfile::tempdir().unwrap();
-        let full = start(tiny(4), &a.path().join("r"), &mut |_| true).unwrap();
-        let b = tempfile::tempdir().unwrap();
-        let again = start(tiny(4), &b.path().join("r"), &mut |_| true).unwrap();
-        assert_eq!(Summary { wall_s: 0.0, ..full.clone() }, Summary { wall_s: 0.0, ..again });
-        assert!(full.total_steps > full.expert_involved_steps, "the agent drove some steps: {full:?}");
-        let dir = b.path().join("cut");
-        let err = start(tiny(4), &dir, &mut |p| p.total_steps < 120).unwrap_err();
-        assert!(matches!(err, TrainError::Interrupted));
-        let resumed = resume(&dir, &mut |_| true).unwrap();
-        assert_eq!(Summary { wall_s: 0.0, ..resumed }, Summary { wall_s: 0.0, ..full.clone() });
-        let cfg = crate::train::load_config(&a.path().join("r")).unwrap();
-        let (r, _) = crate::train::evaluate_checkpoint(cfg, &a.path().join("r/last.safetensors"), 2, None).unwrap();
-        assert_eq!((r.success_rate, r.mean_return), (full.last.success_rate, full.last.mean_return));
+        crate::train::test_support::deterministic_resumable_run(|| tiny(4));
     }
 }

@@ -564,17 +564,16 @@ impl NativeCnn {
         let per = self.c * 49;
         assert_eq!(x.len(), batch * per, "input length is not batch x {} x 7 x 7", self.c);
         let mut out = vec![0.0f32; batch * self.n];
+        let rows = batch.div_ceil(N_CHUNKS);
         if batch < 64 {
             forward_rows(&self.packed, x, &mut out);
         } else if rayon::current_num_threads() == 1 {
             // One thread: run the chunks here, not through the pool (each hand-off to a pool
             // thread costs a futex wake; measured 13% of an AIM run at --threads 1).
-            let rows = batch.div_ceil(N_CHUNKS);
             for (o, xs) in out.chunks_mut(rows * self.n).zip(x.chunks(rows * per)) {
                 forward_rows(&self.packed, xs, o);
             }
         } else {
-            let rows = batch.div_ceil(N_CHUNKS);
             out.par_chunks_mut(rows * self.n)
                 .zip(x.par_chunks(rows * per))
                 .for_each(|(o, xs)| forward_rows(&self.packed, xs, o));
