@@ -21,7 +21,7 @@ struct Cli {
 
 #[derive(Debug, Subcommand)]
 enum Command {
-    /// Train an agent with an expert in the loop (AIM, BC, HG-DAgger).
+    /// Train an agent with an expert in the loop (AIM or a baseline, see --method).
     Train(commands::train::TrainArgs),
     /// Run every (method, seed) pair of a comparison in parallel and write the table.
     Sweep(commands::sweep::SweepArgs),

@@ -1,22 +1,13 @@
 //! End-to-end tests of `aim drive`: run the real `aim` binary.
 
+mod common;
+
 use std::path::PathBuf;
-use std::process::{Command, Output};
 
-fn aim(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_aim")).args(args).output().expect("run aim")
-}
-
-fn stdout(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stdout).into_owned()
-}
-
-fn stderr(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stderr).into_owned()
-}
+use common::{aim, stderr, stdout};
 
 fn fixture(name: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../fixtures/metadrive").join(name)
+    common::fixture("metadrive").join(name)
 }
 
 const TRAIN: &str = "safe_maps_seed100-149.json";

@@ -1,11 +1,11 @@
 //! End-to-end tests of `aim train` and `aim eval` on tiny budgets.
 
-use std::path::Path;
-use std::process::{Command, Output};
+mod common;
 
-fn aim(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_aim")).args(args).output().expect("run aim")
-}
+use std::path::Path;
+use std::process::Output;
+
+use common::aim;
 
 fn text(b: &[u8]) -> String {
     String::from_utf8_lossy(b).into_owned()
@@ -59,7 +59,7 @@ fn train_writes_a_complete_run_and_eval_reads_it() {
 fn a_config_file_works_and_flags_override_it() {
     let tmp = tempfile::tempdir().unwrap();
     let cfg = tmp.path().join("run.toml");
-    std::fs::write(&cfg, "env = \"MiniGrid-MultiRoom-N2-S4-v0\"\nmethod = \"bc\"\nbudget = 30\nbatch_size = 8\ngrad_steps = 1\neval_episodes = 2\n\n[aim]\ndelta = 0.1\n").unwrap();
+    std::fs::write(&cfg, "method = \"bc\"\nbudget = 30\nbatch_size = 8\ngrad_steps = 1\neval_episodes = 2\n\n[env]\nid = \"MiniGrid-MultiRoom-N2-S4-v0\"\n\n[aim]\ndelta = 0.1\n").unwrap();
     let dir = tmp.path().join("run");
     let o = aim(&["train", "--config", cfg.to_str().unwrap(), "--budget", "20", "--out", dir.to_str().unwrap(), "--json"]);
     assert!(o.status.success(), "{}", text(&o.stderr));
@@ -74,7 +74,7 @@ fn bad_input_is_refused_with_a_clear_message() {
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path().join("r");
     let cases: Vec<(Vec<&str>, &str)> = vec![
-        (vec!["train", "--env", "MiniGrid-MultiRoom-N2-S4-v0", "--method", "dagger", "--out", dir.to_str().unwrap()], "unknown method `dagger`"),
+        (vec!["train", "--env", "MiniGrid-MultiRoom-N2-S4-v0", "--method", "dagger", "--out", dir.to_str().unwrap()], "invalid value 'dagger' for '--method"),
         (vec!["train", "--env", "MiniGrid-MultiRom-N2-S4-v0", "--method", "aim", "--out", dir.to_str().unwrap()], "did you mean `MiniGrid-MultiRoom-N2-S4-v0`"),
         (vec!["train", "--env", "MiniGrid-MultiRoom-N2-S4-v0", "--method", "aim", "--budget", "0", "--out", dir.to_str().unwrap()], "`budget`"),
         (vec!["train", "--resume", tmp.path().to_str().unwrap()], "is not a run directory"),
@@ -88,7 +88,7 @@ fn bad_input_is_refused_with_a_clear_message() {
     }
     // An unknown config key is named, with the file.
     let cfg = tmp.path().join("bad.toml");
-    std::fs::write(&cfg, "env = \"MiniGrid-MultiRoom-N2-S4-v0\"\nmethod = \"aim\"\n[aim]\ndleta = 0.1\n").unwrap();
+    std::fs::write(&cfg, "method = \"aim\"\n[env]\nid = \"MiniGrid-MultiRoom-N2-S4-v0\"\n[aim]\ndleta = 0.1\n").unwrap();
     let o = aim(&["train", "--config", cfg.to_str().unwrap(), "--out", dir.to_str().unwrap()]);
     assert_eq!(o.status.code(), Some(2));
     let e = text(&o.stderr);

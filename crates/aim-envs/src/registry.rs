@@ -16,22 +16,105 @@ use crate::minigrid::{MiniGrid, MiniGridConfig, PAPER_ACTIONS};
 use crate::wrappers::{DiscreteSubset, FrameStack};
 use crate::{Env, EnvError};
 
-/// The MiniGrid ids and their configurations.
-pub const MINIGRID_IDS: &[(&str, MiniGridConfig)] = &[
-    ("MiniGrid-MultiRoom-N2-S4-v0", MiniGridConfig::MultiRoom { min_rooms: 2, max_rooms: 2, max_room_size: 4 }),
-    ("MiniGrid-MultiRoom-N4-S5-v0", MiniGridConfig::MultiRoom { min_rooms: 6, max_rooms: 6, max_room_size: 5 }),
-    ("MiniGrid-MultiRoom-N4-S5-v1", MiniGridConfig::MultiRoom { min_rooms: 4, max_rooms: 4, max_room_size: 5 }),
-    ("MiniGrid-MultiRoom-N6-v0", MiniGridConfig::MultiRoom { min_rooms: 6, max_rooms: 6, max_room_size: 10 }),
-    ("MiniGrid-MultiRoom-N6-S6-v0", MiniGridConfig::MultiRoom { min_rooms: 6, max_rooms: 6, max_room_size: 6 }),
-    ("MiniGrid-FourRooms-v0", MiniGridConfig::FourRooms),
+/// The family of an environment: which simulator it is, with its layout.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Family {
+    /// A MiniGrid layout (discrete actions, image observations).
+    MiniGrid(MiniGridConfig),
+    /// A driving scenario (continuous actions, lidar-state observations).
+    MetaDrive(Drive),
+}
+
+/// The driving scenarios.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Drive {
+    /// `SafeMetaDriveEnv` with the AIM train and test splits.
+    Safe,
+    /// The paper's toy scenario: one map, no splits.
+    Toy,
+}
+
+/// What the registry knows about one id: its family, whether it has scenario splits, its
+/// experts, and the options the AIM experiments train and evaluate with.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct EnvSpec {
+    pub id: &'static str,
+    pub family: Family,
+    /// The experts that can stand in for the human (see [`crate::expert`]); the first is the
+    /// default.
+    pub experts: &'static [&'static str],
+}
+
+const MINIGRID_EXPERTS: &[&str] = &["bfs"];
+const METADRIVE_EXPERTS: &[&str] = &["planner", "ppo", "ppo-sampled"];
+
+const fn multiroom(id: &'static str, min_rooms: usize, max_rooms: usize, max_room_size: usize) -> EnvSpec {
+    EnvSpec { id, family: Family::MiniGrid(MiniGridConfig::MultiRoom { min_rooms, max_rooms, max_room_size }), experts: MINIGRID_EXPERTS }
+}
+
+/// Every registered environment.
+pub const SPECS: &[EnvSpec] = &[
+    multiroom("MiniGrid-MultiRoom-N2-S4-v0", 2, 2, 4),
+    // Upstream's legacy registration really has 6 rooms.
+    multiroom("MiniGrid-MultiRoom-N4-S5-v0", 6, 6, 5),
+    multiroom("MiniGrid-MultiRoom-N4-S5-v1", 4, 4, 5),
+    multiroom("MiniGrid-MultiRoom-N6-v0", 6, 6, 10),
+    multiroom("MiniGrid-MultiRoom-N6-S6-v0", 6, 6, 6),
+    EnvSpec { id: "MiniGrid-FourRooms-v0", family: Family::MiniGrid(MiniGridConfig::FourRooms), experts: MINIGRID_EXPERTS },
+    EnvSpec { id: "MetaDrive-Safe-v0", family: Family::MetaDrive(Drive::Safe), experts: METADRIVE_EXPERTS },
+    EnvSpec { id: "MetaDrive-Toy-v0", family: Family::MetaDrive(Drive::Toy), experts: METADRIVE_EXPERTS },
 ];
 
-/// The driving ids.
-pub const METADRIVE_IDS: &[&str] = &["MetaDrive-Safe-v0", "MetaDrive-Toy-v0"];
+impl EnvSpec {
+    /// Whether this is a driving environment.
+    pub fn is_metadrive(&self) -> bool {
+        matches!(self.family, Family::MetaDrive(_))
+    }
+
+    /// Whether the environment has train and test scenario splits.
+    pub fn has_splits(&self) -> bool {
+        self.family == Family::MetaDrive(Drive::Safe)
+    }
+
+    /// The expert used when none is named.
+    pub fn default_expert(&self) -> &'static str {
+        self.experts[0]
+    }
+
+    /// The options the AIM experiments train with: MiniGrid with the paper's four actions,
+    /// MetaDrive on the train split.
+    pub fn train_options(&self) -> MakeOptions {
+        match self.family {
+            Family::MiniGrid(_) => MakeOptions { actions: ActionSet::Paper, ..MakeOptions::default() },
+            Family::MetaDrive(_) => MakeOptions { split: self.has_splits().then_some(Split::Train), ..MakeOptions::default() },
+        }
+    }
+
+    /// The options the AIM experiments evaluate with: as for training, but MetaDrive on the
+    /// held-out test split.
+    pub fn eval_options(&self) -> MakeOptions {
+        MakeOptions { split: self.has_splits().then_some(Split::Test), ..self.train_options() }
+    }
+
+    /// The first seed of the scenarios `options` select (0 where the environment has none):
+    /// episodes of `aim expert eval` start there.
+    pub fn first_scenario_seed(&self, options: &MakeOptions) -> u64 {
+        match (self.family, options.scenario_seeds, options.split) {
+            (Family::MetaDrive(_), Some((first, _)), _) => first,
+            (Family::MetaDrive(Drive::Safe), None, split) => split.unwrap_or(Split::Train).range().0,
+            _ => 0,
+        }
+    }
+}
+
+/// The spec registered under `id`, or an error listing the known ids.
+pub fn spec(id: &str) -> Result<&'static EnvSpec, EnvError> {
+    SPECS.iter().find(|s| s.id == id).ok_or_else(|| unknown_id(id))
+}
 
 /// Every registered id.
 pub fn ids() -> Vec<&'static str> {
-    MINIGRID_IDS.iter().map(|(id, _)| *id).chain(METADRIVE_IDS.iter().copied()).collect()
+    SPECS.iter().map(|s| s.id).collect()
 }
 
 /// Which actions a MiniGrid environment exposes.
@@ -45,7 +128,20 @@ pub enum ActionSet {
     Paper,
 }
 
-/// Options of [`make_with`].
+impl std::str::FromStr for ActionSet {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "full" => Ok(ActionSet::Full),
+            "paper" => Ok(ActionSet::Paper),
+            _ => Err(format!("unknown action set `{s}`: expected `paper` (left, right, forward, toggle) or `full` (MiniGrid's seven)")),
+        }
+    }
+}
+
+/// Options of [`make_with`]. The defaults are upstream's (MiniGrid's seven actions, MetaDrive's
+/// train split); [`EnvSpec::train_options`] and [`EnvSpec::eval_options`] give the AIM
+/// experiments'.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct MakeOptions {
     /// MiniGrid: which actions.
@@ -83,36 +179,43 @@ pub fn make(id: &str) -> Result<Box<dyn Env>, EnvError> {
 
 /// Creates the environment registered under `id`, wrapped as `options` say.
 pub fn make_with(id: &str, options: &MakeOptions) -> Result<Box<dyn Env>, EnvError> {
-    if METADRIVE_IDS.contains(&id) {
-        return make_metadrive(id, options).map(|e| Box::new(e) as Box<dyn Env>);
+    let spec = spec(id)?;
+    match spec.family {
+        Family::MetaDrive(_) => make_metadrive(id, options).map(|e| Box::new(e) as Box<dyn Env>),
+        Family::MiniGrid(config) => {
+            let bad = |why: String| EnvError::InvalidConfig { what: id.to_string(), why };
+            if options.split.is_some() || options.scenarios.is_some() || options.with_others || options.scenario_seeds.is_some() || options.traffic_density.is_some() {
+                return Err(bad("scenario splits, scenario files and seeds, traffic and the 275-float observation are MetaDrive options".into()));
+            }
+            let mut env: Box<dyn Env> = Box::new(MiniGrid::new(id, config)?);
+            if options.actions == ActionSet::Paper {
+                env = Box::new(DiscreteSubset::new(env, PAPER_ACTIONS.to_vec())?);
+            }
+            if options.frame_stack != 1 {
+                env = Box::new(FrameStack::new(env, options.frame_stack)?);
+            }
+            Ok(env)
+        }
     }
-    let Some((_, config)) = MINIGRID_IDS.iter().find(|(known, _)| *known == id) else {
-        return Err(unknown_id(id));
-    };
-    let mut env: Box<dyn Env> = Box::new(MiniGrid::new(id, *config)?);
-    if options.actions == ActionSet::Paper {
-        env = Box::new(DiscreteSubset::new(env, PAPER_ACTIONS.to_vec())?);
-    }
-    if options.frame_stack != 1 {
-        env = Box::new(FrameStack::new(env, options.frame_stack)?);
-    }
-    Ok(env)
 }
 
 /// Creates a driving environment (`MetaDrive-Safe-v0` or `MetaDrive-Toy-v0`) as `options` say.
 pub fn make_metadrive(id: &str, options: &MakeOptions) -> Result<MetaDrive, EnvError> {
     let bad = |why: String| EnvError::InvalidConfig { what: id.to_string(), why };
+    let Family::MetaDrive(drive) = spec(id)?.family else {
+        return Err(bad("not a driving environment".into()));
+    };
     if options.actions != ActionSet::Full || options.frame_stack != 1 {
         return Err(bad("the action set and frame stacking are MiniGrid options".into()));
     }
-    let mut cfg = match id {
-        "MetaDrive-Toy-v0" => {
+    let mut cfg = match drive {
+        Drive::Toy => {
             if options.split.is_some() || options.scenarios.is_some() {
                 return Err(bad("the toy scenario has one map: no split or scenario file".into()));
             }
             DriveConfig::toy()
         }
-        _ => DriveConfig::safe(options.split.unwrap_or(Split::Train)),
+        Drive::Safe => DriveConfig::safe(options.split.unwrap_or(Split::Train)),
     };
     if let Some(path) = &options.scenarios {
         let text = std::fs::read_to_string(path).map_err(|e| bad(format!("cannot read scenario file `{path}`: {e}")))?;
@@ -123,7 +226,7 @@ pub fn make_metadrive(id: &str, options: &MakeOptions) -> Result<MetaDrive, EnvE
         cfg.obs = ObsLayout::WithOthers275;
     }
     if let Some((first, last)) = options.scenario_seeds {
-        if id == "MetaDrive-Toy-v0" {
+        if drive == Drive::Toy {
             return Err(bad("the toy scenario has one map: no scenario seeds".into()));
         }
         if last < first {

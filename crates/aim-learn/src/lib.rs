@@ -1,17 +1,20 @@
 //! Learning components of the AIM reference implementation.
 //!
 //! [`nets`]: the policy and proxy-Q networks with their training steps (hand-written kernels, with
-//! burn 0.22 flex as the reference engine). [`bench`](mod@bench): the network speed benchmark behind
-//! `aim bench nn`.
+//! burn 0.22 flex as the reference engine behind the `reference-engine` feature, which this
+//! crate's tests, benches and examples turn on and the `aim` binary leaves off).
+//! [`bench`](mod@bench): the network speed benchmark behind `aim bench nn`.
 
 pub mod agent;
 pub mod algo;
 pub mod bench;
 pub mod buffer;
+pub mod config;
 pub mod ensemble;
+pub mod error;
 pub mod eval;
-pub mod expert;
 pub mod gate;
+pub mod metrics;
 pub mod nets;
 pub mod state;
 pub mod train;

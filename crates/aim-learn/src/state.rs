@@ -1,47 +1,105 @@
 //! Saving and restoring a run for `--resume`, and atomic file writes.
 //!
-//! The whole resumable state is one safetensors file, `state/state.safetensors`: networks (weights
-//! and Adam moments), buffers and the per-step control log as tensors, the counters, metrics rows,
-//! generator state and the method's scalars as JSON in the header's metadata. It is written to a
-//! temporary file and renamed, so it is always complete.
+//! The whole resumable state, a [`RunState`], is one safetensors file, `state/state.safetensors`:
+//! networks (weights and Adam moments), buffers and the per-step control log as tensors; the
+//! counters, metrics rows, generator state and the method's typed state as JSON in the header's
+//! metadata. It is written to a temporary file and renamed, so it is always complete.
 
 use std::collections::HashMap;
 use std::path::Path;
 
+use aim_envs::rng::Pcg64State;
 use safetensors::tensor::TensorView;
 use safetensors::{Dtype, SafeTensors};
 
 use crate::agent::NetSnapshot;
 use crate::buffer::Buffer;
-use crate::train::{Run, TrainError};
+use crate::error::TrainError;
+use crate::gate::Accounting;
+use crate::metrics::{CheckpointFigures, LossMeans, MetricsRow};
+
+/// Everything a run resumes from.
+#[derive(Debug, Clone)]
+pub struct RunState {
+    /// Every network by name (pi_r as `policy`, then the method's), with its optimizer.
+    pub nets: Vec<(String, NetSnapshot)>,
+    pub human: Buffer,
+    pub novice: Buffer,
+    /// Per step: bit 0 expert acted, bit 1 expert involved, bit 2 during warm-up.
+    pub control_log: Vec<u8>,
+    pub scalars: Scalars,
+    /// The run's resolved configuration (for a reader of the file).
+    pub config_toml: String,
+}
+
+/// The counters and figures of a run.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Scalars {
+    pub acc: Accounting,
+    pub rows: Vec<MetricsRow>,
+    pub best: Option<CheckpointFigures>,
+    pub next_eval: u64,
+    pub losses: LossMeans,
+    /// (total steps, expert data) at the previous row.
+    pub window_start: (u64, u64),
+    pub wall_s: f64,
+    pub rng: RngState,
+    /// The method's own state ([`crate::algo::Method::save_state`]).
+    pub method: String,
+}
+
+/// A [`Pcg64State`] with its 128-bit words as decimal strings (JSON numbers are doubles).
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct RngState {
+    state: String,
+    inc: String,
+    has_uint32: bool,
+    uinteger: u32,
+}
+
+impl From<Pcg64State> for RngState {
+    fn from(s: Pcg64State) -> Self {
+        Self { state: s.state.to_string(), inc: s.inc.to_string(), has_uint32: s.has_uint32, uinteger: s.uinteger }
+    }
+}
+
+impl RngState {
+    pub fn to_state(&self) -> Result<Pcg64State, String> {
+        let num = |k: &str, v: &str| v.parse::<u128>().map_err(|_| format!("rng `{k}` is not a 128-bit number"));
+        Ok(Pcg64State { state: num("state", &self.state)?, inc: num("inc", &self.inc)?, has_uint32: self.has_uint32, uinteger: self.uinteger })
+    }
+}
 
 /// Writes `bytes` to `path` through a temporary file in the same directory and a rename.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), TrainError> {
-    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-    let tmp = path.with_file_name(format!(".{name}.tmp-{}", std::process::id()));
+    let tmp = temp_path(path);
     let io = |source| TrainError::Io { what: "cannot write", path: path.to_path_buf(), source };
-    std::fs::write(&tmp, bytes).map_err(io)?;
+    std::fs::write(&tmp, bytes).map_err(|e| {
+        let _ = std::fs::remove_file(&tmp);
+        io(e)
+    })?;
     std::fs::rename(&tmp, path).map_err(|e| {
         let _ = std::fs::remove_file(&tmp);
         io(e)
     })
 }
 
-/// Saves pi_r's weights (safetensors, atomically).
-pub fn save_policy(policy: &crate::agent::Policy, path: &Path) -> Result<(), TrainError> {
-    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-    let tmp = path.with_file_name(format!(".{name}.tmp-{}", std::process::id()));
-    policy.save(&tmp)?;
-    std::fs::rename(&tmp, path).map_err(|source| TrainError::Io { what: "cannot write", path: path.to_path_buf(), source })
+/// Writes `path` atomically with `write`, which writes a file at the path it is given.
+pub fn write_atomic_with<E: Into<TrainError>>(path: &Path, write: impl FnOnce(&Path) -> Result<(), E>) -> Result<(), TrainError> {
+    let tmp = temp_path(path);
+    if let Err(e) = write(&tmp) {
+        let _ = std::fs::remove_file(&tmp);
+        return Err(e.into());
+    }
+    std::fs::rename(&tmp, path).map_err(|source| {
+        let _ = std::fs::remove_file(&tmp);
+        TrainError::Io { what: "cannot write", path: path.to_path_buf(), source }
+    })
 }
 
-/// Saves what `method` acts with ([`crate::algo::Method::save_checkpoint`]; pi_r by default),
-/// atomically.
-pub fn save_checkpoint(method: &dyn crate::algo::Method, policy: &crate::agent::Policy, path: &Path) -> Result<(), TrainError> {
+fn temp_path(path: &Path) -> std::path::PathBuf {
     let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-    let tmp = path.with_file_name(format!(".{name}.tmp-{}", std::process::id()));
-    method.save_checkpoint(policy, &tmp)?;
-    std::fs::rename(&tmp, path).map_err(|source| TrainError::Io { what: "cannot write", path: path.to_path_buf(), source })
+    path.with_file_name(format!(".{name}.tmp-{}", std::process::id()))
 }
 
 enum Data {
@@ -99,32 +157,29 @@ impl Tensors {
     }
 }
 
-/// Saves the run's resumable state into `dir/state/state.safetensors`.
-pub fn save(run: &Run, dir: &Path, wall_s: f64) -> Result<(), TrainError> {
+/// Saves `state` into `dir/state/state.safetensors`.
+pub fn save(state: &RunState, dir: &Path) -> Result<(), TrainError> {
     let mut t = Tensors(Vec::new());
-    t.net("policy", &run.learner.policy.snapshot()?);
-    for (name, net) in run.method.nets() {
-        t.net(name, &net.snapshot()?);
+    for (name, net) in &state.nets {
+        t.net(name, net);
     }
-    for (name, p) in run.method.policies() {
-        t.net(&name, &p.snapshot()?);
-    }
-    t.buffer("human", &run.learner.human);
-    t.buffer("novice", &run.learner.novice);
-    t.u8("control_log", run.control_log.clone());
+    t.buffer("human", &state.human);
+    t.buffer("novice", &state.novice);
+    t.u8("control_log", state.control_log.clone());
     let mut meta = HashMap::new();
-    meta.insert("scalars".to_string(), run.scalars(wall_s).to_string());
-    meta.insert("config".to_string(), run.cfg.to_toml());
+    meta.insert("scalars".to_string(), serde_json::to_string(&state.scalars).expect("scalars serialise"));
+    meta.insert("config".to_string(), state.config_toml.clone());
     let state_dir = dir.join("state");
     std::fs::create_dir_all(&state_dir).map_err(|source| TrainError::Io { what: "cannot create", path: state_dir.clone(), source })?;
     write_atomic(&state_dir.join("state.safetensors"), &t.serialize(meta))
 }
 
-/// Restores `run` from `dir/state/state.safetensors`; leaves it fresh when there is none.
-pub fn load(run: &mut Run, dir: &Path) -> Result<(), TrainError> {
+/// Reads `dir/state/state.safetensors` (None when there is none): the networks named
+/// `net_names`, buffers of `obs_dim` x `act_dim` rows, and the rest.
+pub fn load(dir: &Path, net_names: &[String], obs_dim: usize, act_dim: usize) -> Result<Option<RunState>, TrainError> {
     let path = dir.join("state").join("state.safetensors");
     if !path.exists() {
-        return Ok(());
+        return Ok(None);
     }
     let bytes = std::fs::read(&path).map_err(|source| TrainError::Io { what: "cannot read", path: path.clone(), source })?;
     let bad = |why: String| TrainError::Run(format!("`{}` is not a valid run state: {why}", path.display()));
@@ -151,34 +206,28 @@ pub fn load(run: &mut Run, dir: &Path) -> Result<(), TrainError> {
             adam_t: i32::from_le_bytes(t.try_into().map_err(|_| bad(format!("`{prefix}.adam_t`")))?),
         })
     };
-    let buffer = |prefix: &str, b: &mut Buffer| -> Result<(), TrainError> {
+    let buffer = |prefix: &str| -> Result<Buffer, TrainError> {
+        let mut b = Buffer::new(obs_dim, act_dim);
         b.obs = f32s(&format!("{prefix}.obs"))?;
         b.actions = f32s(&format!("{prefix}.actions"))?;
         b.next_obs = f32s(&format!("{prefix}.next_obs"))?;
         b.agent_actions = f32s(&format!("{prefix}.agent_actions"))?;
         b.terminated = u8s(&format!("{prefix}.terminated"))?.into_iter().map(|x| x != 0).collect();
+        b.takeover_start = u8s(&format!("{prefix}.takeover_start"))?.into_iter().map(|x| x != 0).collect();
         let n = b.terminated.len();
-        // States saved before the column existed: no method then read it.
-        b.takeover_start = match st.tensor(&format!("{prefix}.takeover_start")) {
-            Ok(v) => v.data().iter().map(|&x| x != 0).collect(),
-            Err(_) => vec![false; n],
-        };
-        if b.takeover_start.len() != n || b.obs.len() != n * b.obs_dim || b.next_obs.len() != n * b.obs_dim || b.actions.len() != n * b.act_dim || b.agent_actions.len() != n * b.act_dim {
+        if b.takeover_start.len() != n || b.obs.len() != n * obs_dim || b.next_obs.len() != n * obs_dim || b.actions.len() != n * act_dim || b.agent_actions.len() != n * act_dim {
             return Err(bad(format!("buffer `{prefix}` has the wrong shape for this environment")));
         }
-        Ok(())
+        Ok(b)
     };
-    run.learner.policy.restore(&net("policy")?).map_err(|e| bad(format!("policy: {e}")))?;
-    for (name, q) in run.method.nets_mut() {
-        q.restore(&net(name)?).map_err(|e| bad(format!("{name}: {e}")))?;
-    }
-    for (name, p) in run.method.policies_mut() {
-        p.restore(&net(&name)?).map_err(|e| bad(format!("{name}: {e}")))?;
-    }
-    buffer("human", &mut run.learner.human)?;
-    buffer("novice", &mut run.learner.novice)?;
-    run.control_log = u8s("control_log")?;
-    let scalars: serde_json::Value = serde_json::from_str(meta.get("scalars").ok_or_else(|| bad("no scalars".into()))?).map_err(|e| bad(e.to_string()))?;
-    run.restore_scalars(&scalars).map_err(bad)?;
-    Ok(())
+    let nets = net_names.iter().map(|name| Ok((name.clone(), net(name)?))).collect::<Result<Vec<_>, TrainError>>()?;
+    let scalars: Scalars = serde_json::from_str(meta.get("scalars").ok_or_else(|| bad("no scalars".into()))?).map_err(|e| bad(format!("scalars: {e}")))?;
+    Ok(Some(RunState {
+        nets,
+        human: buffer("human")?,
+        novice: buffer("novice")?,
+        control_log: u8s("control_log")?,
+        scalars,
+        config_toml: meta.get("config").cloned().unwrap_or_default(),
+    }))
 }

@@ -99,7 +99,7 @@ pub fn run(cmd: Command) -> anyhow::Result<ExitCode> {
     let mut env = super::make_env(&args.env)?;
     let space = env.action_space();
     let mut expert = match &args.expert {
-        Some(name) => Some(aim_learn::expert::make_named_expert(&*env, aim_envs::registry::ActionSet::Full, Some(name))?),
+        Some(name) => Some(aim_envs::make_expert(&*env, Some(name), 0)?),
         None => None,
     };
     let (mut obs, _) = env.reset(Some(args.seed));

@@ -5,7 +5,6 @@ use std::process::ExitCode;
 use aim_envs::metadrive::env::Split;
 use aim_envs::registry::MakeOptions;
 use aim_envs::{Info, Metrics};
-use aim_learn::expert::make_named_expert;
 use anyhow::Context;
 
 #[derive(Debug, clap::Subcommand)]
@@ -42,6 +41,9 @@ pub struct EvalArgs {
     /// MetaDrive: traffic density (vehicles per 10 m of lane; default 0.05, the recorded one).
     #[arg(long)]
     traffic_density: Option<f64>,
+    /// Seed of the expert's own draws (`ppo-sampled`).
+    #[arg(long, default_value_t = 0)]
+    expert_seed: u64,
     /// Print one JSON object instead of text.
     #[arg(long)]
     json: bool,
@@ -81,10 +83,11 @@ struct DriveTally {
 }
 
 /// An expert alone on `episodes` episodes with seeds `seed..`.
-pub fn evaluate_expert(env_id: &str, options: &MakeOptions, expert: Option<&str>, episodes: u64, seed: u64) -> anyhow::Result<EvalReport> {
+/// `expert_seed` seeds the expert's own draws (`ppo-sampled`).
+pub fn evaluate_expert(env_id: &str, options: &MakeOptions, expert: Option<&str>, expert_seed: u64, episodes: u64, seed: u64) -> anyhow::Result<EvalReport> {
     let mut env = aim_envs::make_with(env_id, options)?;
     seed.checked_add(episodes).with_context(|| format!("--seed {seed} plus --episodes {episodes} overflows a 64-bit seed"))?;
-    let mut expert = make_named_expert(&*env, options.actions, expert)?;
+    let mut expert = aim_envs::make_expert(&*env, expert, expert_seed)?;
     let (mut successes, mut total_return, mut total_len) = (0u64, 0.0f64, 0u64);
     let mut drive = DriveTally::default();
     for i in 0..episodes {
@@ -150,13 +153,8 @@ pub fn run(cmd: Command) -> anyhow::Result<ExitCode> {
         ..MakeOptions::default()
     };
     // A MetaDrive split runs its own scenarios in order unless a seed is given.
-    let seed = args.seed.unwrap_or_else(|| match (aim_envs::registry::METADRIVE_IDS.contains(&args.env.as_str()), args.split, args.scenario_seeds) {
-        (true, _, Some((first, _))) => first,
-        (true, Some(split), None) => split.range().0,
-        (true, None, None) => Split::Train.range().0,
-        _ => 0,
-    });
-    let report = evaluate_expert(&args.env, &options, args.expert.as_deref(), args.episodes, seed)?;
+    let seed = args.seed.unwrap_or(aim_envs::spec(&args.env)?.first_scenario_seed(&options));
+    let report = evaluate_expert(&args.env, &options, args.expert.as_deref(), args.expert_seed, args.episodes, seed)?;
     if args.json {
         crate::output::print_json(&report)?;
     } else {

@@ -48,7 +48,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             anyhow::bail!("--out `{}`: expected a file name ending in .png", out.display());
         }
     }
-    if aim_envs::registry::METADRIVE_IDS.contains(&args.env.as_str()) {
+    if aim_envs::spec(&args.env)?.is_metadrive() {
         return run_metadrive(&args);
     }
     if args.split.is_some() || args.expert.is_some() {
@@ -85,7 +85,7 @@ fn run_metadrive(args: &Args) -> anyhow::Result<ExitCode> {
     let mut trajectory = Vec::new();
     let mut summary = String::new();
     if let Some(name) = &args.expert {
-        let mut expert = aim_learn::expert::make_named_expert(&*env, aim_envs::registry::ActionSet::Full, Some(name))?;
+        let mut expert = aim_envs::make_expert(&*env, Some(name), 0)?;
         let md: &MetaDrive = env.unwrapped().downcast_ref().expect("a MetaDrive id");
         trajectory.push(md.ego().state().position);
         let mut ret = 0.0;

@@ -11,7 +11,8 @@ use std::process::{Command, ExitCode};
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Mutex;
 
-use aim_learn::train::Summary;
+use aim_learn::algo::MethodKind;
+use aim_learn::train::{Resolved, Summary, TrainConfig};
 use anyhow::Context;
 
 /// Run a whole comparison: methods x seeds, in parallel over the cores.
@@ -20,7 +21,7 @@ pub struct SweepArgs {
     /// Environment id (see `aim envs`).
     #[arg(long)]
     env: String,
-    /// Comma-separated methods: aim, bc, hg-dagger, pvp, ensemble-dagger, thrifty-dagger, aim-no-td, aim-reward.
+    /// Comma-separated methods (see `aim train --help`), e.g. aim,bc,hg-dagger.
     #[arg(long)]
     methods: String,
     /// Seeds: a range `0-4` or a list `0,2,7`.
@@ -45,7 +46,7 @@ pub struct SweepArgs {
 #[serde(deny_unknown_fields)]
 struct SweepSpec {
     env: String,
-    methods: Vec<String>,
+    methods: Vec<MethodKind>,
     seeds: Vec<u64>,
     budget: u64,
     /// The shared configuration's text, if any.
@@ -76,42 +77,54 @@ pub fn parse_seeds(s: &str) -> anyhow::Result<Vec<u64>> {
     Ok(seeds)
 }
 
-fn parse_methods(s: &str) -> anyhow::Result<Vec<String>> {
-    let methods: Vec<String> = s.split(',').map(|m| m.trim().to_string()).filter(|m| !m.is_empty()).collect();
+fn parse_methods(s: &str) -> anyhow::Result<Vec<MethodKind>> {
+    let methods: Vec<&str> = s.split(',').map(str::trim).filter(|m| !m.is_empty()).collect();
     if methods.is_empty() {
-        anyhow::bail!("--methods is empty: give one or more of {}", aim_learn::algo::METHODS.join(", "));
+        anyhow::bail!("--methods is empty: give one or more of {}", MethodKind::names());
     }
-    for m in &methods {
-        if !aim_learn::algo::METHODS.contains(&m.as_str()) {
-            anyhow::bail!("--methods: unknown method `{m}`; known: {}", aim_learn::algo::METHODS.join(", "));
-        }
+    let methods = methods.into_iter().map(|m| m.parse::<MethodKind>().map_err(|e| anyhow::anyhow!("--methods: {e}"))).collect::<anyhow::Result<Vec<_>>>()?;
+    let mut dedup = methods.clone();
+    dedup.sort_unstable();
+    dedup.dedup();
+    if dedup.len() != methods.len() {
+        anyhow::bail!("--methods `{s}`: a method is listed twice");
     }
     Ok(methods)
 }
 
-/// Where a method's runs fall in the longest-first schedule: the methods that train networks on
-/// every step of up to 5 x budget steps first (Thrifty-DAgger's twin critics, AIM's proxy Q),
-/// the ensembles trained on expert steps next, the human-gated runs of `budget` steps last.
-fn expected_cost_rank(method: &str) -> usize {
-    ["thrifty-dagger", "aim-reward", "aim", "aim-no-td", "ensemble-dagger", "pvp", "hg-dagger", "bc"]
-        .iter()
-        .position(|m| *m == method)
-        .unwrap_or(0)
+/// The configuration of one run of the sweep: the shared config with the sweep's env, method,
+/// seed and budget, as the child `aim train` reads it, resolved.
+fn run_config(spec: &SweepSpec, method: MethodKind, seed: u64, origin: &Path) -> anyhow::Result<Resolved> {
+    let mut cfg = match &spec.config {
+        Some(text) => super::train::config_from_toml(text, origin, Some(&spec.env), Some(method))?,
+        None => TrainConfig::new(&spec.env, method),
+    };
+    cfg.seed = seed;
+    cfg.budget = spec.budget;
+    cfg.resolve().with_context(|| format!("{} seed {seed}", method.name()))
 }
 
-fn run_dir(out: &Path, method: &str, env: &str, seed: u64) -> PathBuf {
+fn run_dir(out: &Path, method: MethodKind, env: &str, seed: u64) -> PathBuf {
     out.join(format!("{method}__{env}__{seed}"))
 }
 
 pub fn run(args: SweepArgs) -> anyhow::Result<ExitCode> {
     let methods = parse_methods(&args.methods)?;
     let seeds = parse_seeds(&args.seeds)?;
-    super::make_env(&args.env)?; // an unknown id fails here, before anything is written
+    aim_envs::spec(&args.env)?; // an unknown id fails here, before anything is written
     let config = match &args.config {
         Some(p) => Some(std::fs::read_to_string(p).with_context(|| format!("cannot read config `{}`", p.display()))?),
         None => None,
     };
     let spec = SweepSpec { env: args.env.clone(), methods, seeds, budget: args.budget, config };
+    // Every run's configuration is checked before anything is written.
+    let origin = args.config.clone().unwrap_or_else(|| PathBuf::from("(flags)"));
+    let mut resolved = Vec::new();
+    for &m in &spec.methods {
+        for &seed in &spec.seeds {
+            resolved.push(run_config(&spec, m, seed, &origin)?);
+        }
+    }
     let spec_path = args.out.join("sweep.toml");
     if spec_path.exists() {
         let text = std::fs::read_to_string(&spec_path).with_context(|| format!("cannot read `{}`", spec_path.display()))?;
@@ -142,9 +155,9 @@ pub fn run(args: SweepArgs) -> anyhow::Result<ExitCode> {
     };
 
     // Longest runs first, so the cores finish together (the table keeps the given order).
-    let mut pairs: Vec<(String, u64)> = spec.methods.iter().flat_map(|m| spec.seeds.iter().map(move |&s| (m.clone(), s))).collect();
+    let mut pairs: Vec<(MethodKind, u64)> = spec.methods.iter().flat_map(|&m| spec.seeds.iter().map(move |&s| (m, s))).collect();
     let table_order = pairs.clone();
-    pairs.sort_by_key(|(m, _)| expected_cost_rank(m));
+    pairs.sort_by_key(|(m, _)| m.cost_rank());
     let jobs = args.jobs.map(|j| j as usize).unwrap_or_else(|| std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1));
     let exe = std::env::current_exe().context("cannot find the aim executable")?;
     let next = AtomicUsize::new(0);
@@ -155,7 +168,7 @@ pub fn run(args: SweepArgs) -> anyhow::Result<ExitCode> {
             scope.spawn(|| loop {
                 let i = next.fetch_add(1, Ordering::SeqCst);
                 let Some((method, seed)) = pairs.get(i) else { break };
-                let dir = run_dir(&args.out, method, &spec.env, *seed);
+                let dir = run_dir(&args.out, *method, &spec.env, *seed);
                 if dir.join("summary.json").exists() {
                     eprintln!("{method} seed {seed}: finished before, skipped");
                     continue;
@@ -165,7 +178,7 @@ pub fn run(args: SweepArgs) -> anyhow::Result<ExitCode> {
                 if dir.join("config.toml").exists() {
                     cmd.arg("--resume").arg(&dir);
                 } else {
-                    cmd.args(["--env", &spec.env, "--method", method, "--seed", &seed.to_string(), "--budget", &spec.budget.to_string()]);
+                    cmd.args(["--env", &spec.env, "--method", method.name(), "--seed", &seed.to_string(), "--budget", &spec.budget.to_string()]);
                     cmd.arg("--out").arg(&dir);
                     if let Some(c) = &shared_config {
                         cmd.arg("--config").arg(c);
@@ -186,11 +199,11 @@ pub fn run(args: SweepArgs) -> anyhow::Result<ExitCode> {
     }
     let mut summaries = Vec::new();
     for (method, seed) in &table_order {
-        let p = run_dir(&args.out, method, &spec.env, *seed).join("summary.json");
+        let p = run_dir(&args.out, *method, &spec.env, *seed).join("summary.json");
         let text = std::fs::read_to_string(&p).with_context(|| format!("cannot read `{}`", p.display()))?;
         summaries.push(serde_json::from_str::<Summary>(&text).with_context(|| format!("`{}`", p.display()))?);
     }
-    let expert = expert_row(&spec)?;
+    let expert = expert_row(&resolved[0])?;
     let (md, csv) = tables(&spec, &summaries, expert);
     crate::output::write_atomic(&args.out.join("table.md"), md.as_bytes())?;
     crate::output::write_atomic(&args.out.join("table.csv"), csv.as_bytes())?;
@@ -199,8 +212,8 @@ pub fn run(args: SweepArgs) -> anyhow::Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
-/// The expert's own figures on the runs' evaluation episodes (seeds 0..50; on MetaDrive the 50
-/// maps of the evaluation split, test by default).
+/// The expert's own figures on the runs' evaluation episodes (the resolved configuration's: on
+/// MetaDrive the maps of the evaluation split, test by default).
 struct ExpertFigures {
     name: &'static str,
     success: f64,
@@ -208,19 +221,9 @@ struct ExpertFigures {
     route: Option<f64>,
 }
 
-fn expert_row(spec: &SweepSpec) -> anyhow::Result<ExpertFigures> {
-    let (mut name, mut options) = (None, aim_envs::registry::MakeOptions::default());
-    if let Some(text) = &spec.config {
-        let cfg: toml::Value = toml::from_str(text).context("the shared config")?;
-        name = cfg.get("expert").and_then(|v| v.as_str()).map(str::to_string);
-        if let Some(split) = cfg.get("eval_split").and_then(|v| v.as_str()) {
-            options.split = Some(split.parse().map_err(|e: String| anyhow::anyhow!(e))?);
-        }
-    }
-    if aim_envs::registry::METADRIVE_IDS.contains(&spec.env.as_str()) && spec.env != "MetaDrive-Toy-v0" {
-        options.split.get_or_insert(aim_envs::metadrive::env::Split::Test);
-    }
-    let r = super::expert::evaluate_expert(&spec.env, &options, name.as_deref(), 50, 0)?;
+fn expert_row(cfg: &Resolved) -> anyhow::Result<ExpertFigures> {
+    // The very episodes the runs are evaluated on.
+    let r = super::expert::evaluate_expert(cfg.env_id(), &cfg.eval_env, Some(&cfg.expert), cfg.seed, cfg.eval_episodes, cfg.eval_seed_start)?;
     Ok(ExpertFigures { name: r.expert, success: r.success_rate, ret: r.mean_return, route: r.route_completion })
 }
 
@@ -251,7 +254,7 @@ fn tables(spec: &SweepSpec, runs: &[Summary], expert: ExpertFigures) -> (String,
     let o = |v: Option<f64>| v.map(|x| x.to_string()).unwrap_or_default();
     csv.push_str(&format!("expert,,{},,{},,,,,,{},,,,,,,,\n", expert.success, expert.ret, o(expert.route)));
     for m in &spec.methods {
-        let rs: Vec<&Summary> = runs.iter().filter(|r| &r.method == m).collect();
+        let rs: Vec<&Summary> = runs.iter().filter(|r| r.method == m.name()).collect();
         let col = |f: &dyn Fn(&Summary) -> f64| mean_sd(&rs.iter().map(|r| f(r)).collect::<Vec<_>>());
         let bs = col(&|r| r.best.success_rate);
         let br = col(&|r| r.best.mean_return);
@@ -281,17 +284,6 @@ mod tests {
     use super::*;
 
     #[test]
-    fn every_method_has_a_place_in_the_longest_first_schedule() {
-        let methods = aim_learn::algo::METHODS;
-        let mut ranks: Vec<usize> = methods.iter().map(|m| expected_cost_rank(m)).collect();
-        ranks.sort_unstable();
-        ranks.dedup();
-        assert_eq!(ranks.len(), methods.len(), "two methods share a rank: {methods:?}");
-        assert!(expected_cost_rank("thrifty-dagger") < expected_cost_rank("aim"));
-        assert!(expected_cost_rank("aim") < expected_cost_rank("bc"));
-    }
-
-    #[test]
     fn seeds_parse() {
         assert_eq!(parse_seeds("0-4").unwrap(), vec![0, 1, 2, 3, 4]);
         assert_eq!(parse_seeds("3,1").unwrap(), vec![3, 1]);
@@ -303,7 +295,8 @@ mod tests {
 
     #[test]
     fn methods_parse() {
-        assert_eq!(parse_methods("aim, bc").unwrap(), vec!["aim", "bc"]);
+        assert_eq!(parse_methods("aim, bc").unwrap(), vec![MethodKind::Aim, MethodKind::Bc]);
+        assert!(parse_methods("aim,aim").unwrap_err().to_string().contains("twice"));
         assert!(parse_methods(",").unwrap_err().to_string().contains("empty"));
         assert!(parse_methods("aim,pvpp").unwrap_err().to_string().contains("unknown method `pvpp`"));
     }

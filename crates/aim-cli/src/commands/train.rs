@@ -3,6 +3,10 @@
 use std::path::PathBuf;
 use std::process::ExitCode;
 
+use aim_envs::metadrive::env::Split;
+use aim_envs::registry::ActionSet;
+use aim_learn::algo::aim::TdBootstrap;
+use aim_learn::algo::MethodKind;
 use aim_learn::train::{self, Progress, Summary, TrainConfig};
 use anyhow::Context;
 use indicatif::{ProgressBar, ProgressStyle};
@@ -13,9 +17,9 @@ pub struct TrainArgs {
     /// Environment id (see `aim envs`).
     #[arg(long)]
     env: Option<String>,
-    /// Method: aim, bc, hg-dagger, pvp, ensemble-dagger, thrifty-dagger, aim-no-td or aim-reward.
-    #[arg(long)]
-    method: Option<String>,
+    /// The method.
+    #[arg(long, value_enum)]
+    method: Option<MethodKind>,
     /// Seed of the run.
     #[arg(long, allow_negative_numbers = true)]
     seed: Option<u64>,
@@ -58,9 +62,9 @@ pub struct TrainArgs {
     /// Episodes of each evaluation.
     #[arg(long)]
     eval_episodes: Option<u64>,
-    /// MiniGrid action set: paper or full.
+    /// MiniGrid action set: paper (the default) or full.
     #[arg(long)]
-    actions: Option<String>,
+    actions: Option<ActionSet>,
     /// Stack this many observations.
     #[arg(long)]
     frame_stack: Option<usize>,
@@ -68,17 +72,17 @@ pub struct TrainArgs {
     #[arg(long)]
     max_total_steps: Option<u64>,
     /// AIM: bootstrap of J_TD for discrete actions: max (Eq. 4) or agent (Q at mu_r(s')).
-    #[arg(long, value_parser = ["max", "agent"])]
-    td_bootstrap: Option<String>,
+    #[arg(long, value_enum)]
+    td_bootstrap: Option<TdBootstrap>,
     /// The simulated human: bfs (MiniGrid); planner, ppo or ppo-sampled (MetaDrive).
     #[arg(long)]
     expert: Option<String>,
     /// MetaDrive: the training scenarios, train (default) or test.
     #[arg(long)]
-    split: Option<aim_envs::metadrive::env::Split>,
+    split: Option<Split>,
     /// MetaDrive: the evaluation scenarios, test (default) or train.
     #[arg(long)]
-    eval_split: Option<aim_envs::metadrive::env::Split>,
+    eval_split: Option<Split>,
     /// Threads of the network kernels (default: all cores).
     #[arg(long)]
     threads: Option<usize>,
@@ -87,23 +91,36 @@ pub struct TrainArgs {
     json: bool,
 }
 
+/// A configuration from TOML text (from `origin`, for messages), the method and the env id
+/// taken from the flags where given (they override the file's).
+pub fn config_from_toml(text: &str, origin: &std::path::Path, env: Option<&str>, method: Option<MethodKind>) -> anyhow::Result<TrainConfig> {
+    let mut table: toml::Table = toml::from_str(text).with_context(|| format!("config `{}` is not valid TOML", origin.display()))?;
+    if let Some(m) = method {
+        table.insert("method".into(), m.name().into());
+    }
+    if let Some(env) = env {
+        let t = table.entry("env").or_insert_with(|| toml::Value::Table(toml::Table::new()));
+        let t = t.as_table_mut().with_context(|| format!("config `{}`: `env` must be a table (`[env]` with `id = ...`)", origin.display()))?;
+        t.insert("id".into(), env.into());
+    }
+    if !table.contains_key("method") {
+        anyhow::bail!("config `{}` names no `method` and no --method is given ({})", origin.display(), MethodKind::names());
+    }
+    if !table.get("env").and_then(|e| e.as_table()).is_some_and(|t| t.contains_key("id")) {
+        anyhow::bail!("config `{}` names no environment (`[env]` with `id = ...`) and no --env is given", origin.display());
+    }
+    toml::Value::Table(table).try_into::<TrainConfig>().with_context(|| format!("config `{}`", origin.display()))
+}
+
 fn config_from(args: &TrainArgs) -> anyhow::Result<TrainConfig> {
     let mut cfg = match &args.config {
         Some(path) => {
             let text = std::fs::read_to_string(path).with_context(|| format!("cannot read config `{}`", path.display()))?;
-            // The config may omit env and method when the flags give them.
-            let mut table: toml::Table = toml::from_str(&text).with_context(|| format!("config `{}` is not valid TOML", path.display()))?;
-            if let Some(env) = &args.env {
-                table.insert("env".into(), env.clone().into());
-            }
-            if let Some(m) = &args.method {
-                table.insert("method".into(), m.clone().into());
-            }
-            toml::Value::Table(table).try_into::<TrainConfig>().with_context(|| format!("config `{}`", path.display()))?
+            config_from_toml(&text, path, args.env.as_deref(), args.method)?
         }
         None => {
-            let env = args.env.as_deref().context("--env is required (or a --config that names `env`)")?;
-            let method = args.method.as_deref().with_context(|| format!("--method is required ({})", aim_learn::algo::METHODS.join(", ")))?;
+            let env = args.env.as_deref().context("--env is required (or a --config whose [env] table names `id`)")?;
+            let method = args.method.with_context(|| format!("--method is required ({})", MethodKind::names()))?;
             TrainConfig::new(env, method)
         }
     };
@@ -128,6 +145,9 @@ fn config_from(args: &TrainArgs) -> anyhow::Result<TrainConfig> {
     if args.recompute_eps {
         cfg.aim.recompute_eps = true;
     }
+    if let Some(v) = args.td_bootstrap {
+        cfg.aim.td_bootstrap = v;
+    }
     if let Some(v) = args.grad_steps {
         cfg.grad_steps = Some(v);
     }
@@ -140,30 +160,23 @@ fn config_from(args: &TrainArgs) -> anyhow::Result<TrainConfig> {
     if let Some(v) = args.eval_episodes {
         cfg.eval_episodes = v;
     }
-    if let Some(v) = &args.actions {
-        cfg.actions = match v.as_str() {
-            "paper" => aim_envs::registry::ActionSet::Paper,
-            "full" => aim_envs::registry::ActionSet::Full,
-            other => anyhow::bail!("--actions `{other}`: expected `paper` or `full`"),
-        };
-    }
-    if let Some(v) = args.frame_stack {
-        cfg.frame_stack = v;
-    }
     if let Some(v) = args.max_total_steps {
         cfg.max_total_steps = Some(v);
     }
     if let Some(v) = &args.expert {
         cfg.expert = Some(v.clone());
     }
+    if let Some(v) = args.actions {
+        cfg.env.actions = Some(v);
+    }
+    if let Some(v) = args.frame_stack {
+        cfg.env.frame_stack = Some(v);
+    }
     if let Some(v) = args.split {
-        cfg.split = Some(v);
+        cfg.env.split = Some(v);
     }
     if let Some(v) = args.eval_split {
-        cfg.eval_split = Some(v);
-    }
-    if let Some(v) = &args.td_bootstrap {
-        cfg.aim.td_bootstrap = if v == "agent" { aim_learn::algo::aim::TdBootstrap::Agent } else { aim_learn::algo::aim::TdBootstrap::Max };
+        cfg.env.eval_split = Some(v);
     }
     Ok(cfg)
 }
@@ -245,15 +258,15 @@ pub fn run_eval(args: EvalArgs) -> anyhow::Result<ExitCode> {
     aim_learn::init_threads(Some(1));
     let cfg = train::load_config(&args.run)?;
     let path = args.run.join(format!("{}.safetensors", args.checkpoint));
-    let (r, cfg) = aim_learn::train::evaluate_checkpoint(cfg, &path, args.episodes, args.seed)
+    let (r, cfg) = aim_learn::train::evaluate_checkpoint(&cfg, &path, args.episodes, args.seed)
         .with_context(|| format!("cannot evaluate `{}`", path.display()))?;
     if args.json {
         crate::output::print_json(&serde_json::json!({
-            "run": args.run, "checkpoint": args.checkpoint, "env": cfg.env, "method": cfg.method,
+            "run": args.run, "checkpoint": args.checkpoint, "env": cfg.env_id(), "method": cfg.method,
             "episodes": r.episodes, "success_rate": r.success_rate, "mean_return": r.mean_return, "mean_length": r.mean_length,
         }))?;
     } else {
-        println!("{} checkpoint of {} ({} on {}), {} episodes", args.checkpoint, args.run.display(), cfg.method, cfg.env, r.episodes);
+        println!("{} checkpoint of {} ({} on {}), {} episodes", args.checkpoint, args.run.display(), cfg.method, cfg.env_id(), r.episodes);
         println!("success rate  {:.3}", r.success_rate);
         println!("mean return   {:.4}", r.mean_return);
         println!("mean length   {:.2}", r.mean_length);

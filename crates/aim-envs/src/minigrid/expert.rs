@@ -183,7 +183,7 @@ mod tests {
 
     #[test]
     fn expert_solves_and_plan_length_is_exact() {
-        let mut env = crate::minigrid::MiniGrid::new("m", crate::registry::MINIGRID_IDS[4].1).unwrap();
+        let mut env = crate::minigrid::MiniGrid::new("m", crate::minigrid::MiniGridConfig::MultiRoom { min_rooms: 6, max_rooms: 6, max_room_size: 6 }).unwrap();
         let mut expert = BfsExpert::new();
         for seed in 0..20 {
             env.reset(Some(seed));

@@ -169,11 +169,10 @@ pub fn check_text(text: &str) -> Result<(), Failure> {
         check_shape(&s.image, i + 2)?;
     }
 
-    let config = registry::MINIGRID_IDS
-        .iter()
-        .find(|(id, _)| *id == reset.env_id)
-        .map(|(_, c)| *c)
-        .ok_or_else(|| Failure::Malformed { line: 1, why: format!("unknown env_id {:?}", reset.env_id) })?;
+    let config = match registry::spec(&reset.env_id).map(|s| s.family) {
+        Ok(registry::Family::MiniGrid(c)) => c,
+        _ => return Err(Failure::Malformed { line: 1, why: format!("unknown MiniGrid env_id {:?}", reset.env_id) }),
+    };
     let mut env = MiniGrid::new(&reset.env_id, config).map_err(|e| Failure::Malformed { line: 1, why: e.to_string() })?;
 
     // Seeded: the layout comes from the seed.

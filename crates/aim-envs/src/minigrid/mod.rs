@@ -689,7 +689,7 @@ mod tests {
 
     #[test]
     fn same_seed_same_episode() {
-        for id in registry::MINIGRID_IDS.iter().map(|(id, _)| *id) {
+        for id in registry::SPECS.iter().filter(|s| !s.is_metadrive()).map(|s| s.id) {
             let mut a = registry::make(id).unwrap();
             let mut b = registry::make(id).unwrap();
             assert_eq!(a.reset(Some(11)), b.reset(Some(11)), "{id}: reset differs for the same seed");
@@ -779,7 +779,7 @@ mod tests {
 
     #[test]
     fn observations_lie_in_their_space() {
-        for id in registry::MINIGRID_IDS.iter().map(|(id, _)| *id) {
+        for id in registry::SPECS.iter().filter(|s| !s.is_metadrive()).map(|s| s.id) {
             let mut env = registry::make(id).unwrap();
             let (obs, _) = env.reset(Some(5));
             let Observation::Grid(g) = obs else { panic!() };

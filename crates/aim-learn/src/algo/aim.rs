@@ -39,10 +39,10 @@
 //! next action instead of the max over a'. With Q^I = +1 meaning "the expert would intervene",
 //! the printed max takes the most intervention-prone action at s', not the agent's.
 
-use super::{GateValues, Learner, Losses, Method};
+use super::{decode_state, encode_state, Learner, Losses, Method, MethodKind, StateError};
 use crate::agent::{QLabel, QNet};
 use crate::buffer::{sample_indices, sample_union};
-use crate::gate::{action_differs, action_distance, quantile, Control};
+use crate::gate::{action_differs, quantile, Control, Phase, RobotGate, WarmUp, WarmUpDone, WarmUpEnd};
 
 /// AIM's hyperparameters; defaults from the paper's tables.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -76,7 +76,7 @@ pub struct AimConfig {
 }
 
 /// See [`AimConfig::td_bootstrap`].
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "kebab-case")]
 pub enum TdBootstrap {
     #[default]
@@ -102,50 +102,67 @@ impl Default for AimConfig {
     }
 }
 
-/// How Q^I is trained: AIM's J (Eq. 5), or the reward-labelled TD of the "AIM - reward"
-/// ablation (paper Table 4; [`super::aim_reward`]).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub(crate) enum Objective {
-    Labels,
-    Reward,
+impl AimConfig {
+    /// Checks the `[aim]` table.
+    pub fn validate(&self) -> Result<(), String> {
+        if !(self.delta > 0.0 && self.delta < 1.0) {
+            return Err(format!("`aim.delta`: must lie in (0, 1), got {}", self.delta));
+        }
+        if !(0.0..=1.0).contains(&self.gamma) || !(0.0..=1.0).contains(&self.tau) {
+            return Err("`aim.gamma / aim.tau`: must lie in [0, 1]".into());
+        }
+        if self.warmup_steps == Some(0) {
+            return Err("`aim.warmup_steps`: must be at least 1".into());
+        }
+        Ok(())
+    }
 }
 
-/// Where AIM is in Alg. 2.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
-enum Phase {
-    /// Human-gated warm-up; counts finished trajectories and steps.
-    WarmUp { trajectories: u64, steps: u64 },
-    /// Robot-gated; `takeover` is true while the expert keeps control.
-    RobotGated { takeover: bool },
-}
+/// One gradient step on Q^I, then the Polyak update of its target: AIM's J (Eq. 5,
+/// [`Aim::j_step`]) or an ablation's loss (`aim_reward::reward_td_step`).
+pub type ProxyQStep = fn(&mut Aim, &mut Learner) -> f32;
 
 pub struct Aim {
-    /// The method's name: `aim`, or an ablation's (`aim-no-td`, `aim-reward`).
-    name: &'static str,
-    objective: Objective,
+    /// `aim`, or an ablation (`aim-no-td`, `aim-reward`).
+    kind: MethodKind,
+    objective: ProxyQStep,
     pub cfg: AimConfig,
-    /// The simulated human's eps in f(a_r, a_h) during the warm-up (continuous actions).
-    pub expert_eps: f32,
     /// Q^I and its target network.
     pub proxy_q: QNet,
     pub target_q: QNet,
-    phase: Phase,
+    /// Who is in control: the warm-up (Alg. 1, the simulated human's eps), then the takeovers.
+    gate: RobotGate,
     /// Switch-to-human threshold (Eq. 6).
     beta: f64,
     /// Switch-to-agent threshold (Eq. 8).
     pub(crate) eps: f64,
 }
 
+/// What AIM resumes from besides its networks.
+#[derive(serde::Serialize, serde::Deserialize)]
+struct AimState {
+    phase: Phase,
+    /// None while beta is not set (infinite).
+    beta: Option<f64>,
+    eps: f64,
+}
+
 impl Aim {
-    pub fn new(cfg: AimConfig, expert_eps: f32, proxy_q: QNet) -> Self {
+    /// AIM (or the ablation `kind`) with J = J_AIM + J_TD; `expert_eps` is the simulated
+    /// human's eps in f(a_r, a_h) during the warm-up (continuous actions).
+    pub fn new(kind: MethodKind, cfg: AimConfig, expert_eps: f32, proxy_q: QNet) -> Self {
         let target_q = proxy_q.clone();
-        Self { name: "aim", objective: Objective::Labels, cfg, expert_eps, proxy_q, target_q, phase: Phase::WarmUp { trajectories: 0, steps: 0 }, beta: f64::INFINITY, eps: 0.0 }
+        let end = match cfg.warmup_steps {
+            Some(n) => WarmUpEnd::Steps(n),
+            None => WarmUpEnd::Trajectories(cfg.warmup_trajectories),
+        };
+        let gate = RobotGate::new(WarmUp::HumanGated { end, eps: expert_eps });
+        Self { kind, objective: Aim::j_step, cfg, proxy_q, target_q, gate, beta: f64::INFINITY, eps: 0.0 }
     }
 
-    /// An ablation of AIM under its own method name, trained by `objective`.
-    pub(crate) fn variant(mut self, name: &'static str, objective: Objective) -> Self {
-        self.name = name;
-        self.objective = objective;
+    /// Trains Q^I with `step` instead of J (an ablation passes its loss in).
+    pub fn with_objective(mut self, step: ProxyQStep) -> Self {
+        self.objective = step;
         self
     }
 
@@ -158,28 +175,20 @@ impl Aim {
         }
     }
 
-    fn warm_up_done(&self) -> bool {
-        match self.phase {
-            Phase::WarmUp { trajectories, steps } => match self.cfg.warmup_steps {
-                Some(n) => steps >= n,
-                None => trajectories >= self.cfg.warmup_trajectories,
-            },
-            Phase::RobotGated { .. } => false,
-        }
-    }
-
     /// Alg. 2, after the warm-up: initialise Q^I with J, then eps by Eq. 8 and beta by Eq. 6.
-    fn finish_warm_up(&mut self, l: &mut Learner) -> Losses {
-        let Phase::WarmUp { steps, .. } = self.phase else { unreachable!() };
-        let n = self.cfg.q_init_steps.unwrap_or(steps * l.grad_steps as u64).max(1);
+    fn finish_warm_up(&mut self, l: &mut Learner, done: WarmUpDone) -> Losses {
+        let n = self.cfg.q_init_steps.unwrap_or(done.steps * l.grad_steps as u64).max(1);
         let mut total = 0.0;
         for _ in 0..n {
             total += self.proxy_q_step(l);
         }
         self.eps = switch_to_agent_threshold(l);
         self.beta = self.switch_to_human_threshold(l);
-        self.phase = Phase::RobotGated { takeover: false };
         Losses { policy: None, proxy_q: Some(total / n as f32) }
+    }
+
+    fn proxy_q_step(&mut self, l: &mut Learner) -> f32 {
+        (self.objective)(self, l)
     }
 
     /// One gradient step on J = J_AIM + J_TD (Eq. 5), then the Polyak update of the target.
@@ -187,10 +196,7 @@ impl Aim {
     /// J_AIM (Eq. 3, label `eqlaim`) = E_{B_h}[(Q(s, a_h) + 1)^2]
     ///                               + E_{B_h, a_r = pi_r(s)}[f(a_r, a_h) (Q(s, a_r) - 1)^2]
     /// J_TD (Eq. 4, label `eq:td-loss`) = E_{B_h u B_r}[(Q(s, a) - gamma max_a' Q_target(s', a'))^2]
-    fn proxy_q_step(&mut self, l: &mut Learner) -> f32 {
-        if self.objective == Objective::Reward {
-            return super::aim_reward::reward_td_step(self, l);
-        }
+    fn j_step(&mut self, l: &mut Learner) -> f32 {
         if l.human.is_empty() {
             return 0.0;
         }
@@ -257,117 +263,83 @@ fn td_target(gamma: f32, terminated: bool, next_max: f32) -> f32 {
 /// eps (Eq. 8, label `eqswtorobot`) = E_{(s, a_h) in B_h}[||pi_r(s) - a_h||^2] (for discrete
 /// actions: the rate of disagreement).
 fn switch_to_agent_threshold(l: &Learner) -> f64 {
-    if l.human.is_empty() {
-        return 0.0;
-    }
-    let a_r = l.policy.act_batch(&l.human.obs);
-    let ad = l.spaces.act_dim;
-    let discrete = l.spaces.discrete();
-    let total: f64 = (0..l.human.len())
-        .map(|i| action_distance(&a_r[i * ad..(i + 1) * ad], &l.human.actions[i * ad..(i + 1) * ad], discrete) as f64)
-        .sum();
-    total / l.human.len() as f64
+    l.mean_discrepancy(|obs| l.policy.act_batch(obs))
 }
 
 impl Method for Aim {
-    fn name(&self) -> &'static str {
-        self.name
+    fn kind(&self) -> MethodKind {
+        self.kind
     }
 
-    fn gate(&mut self, l: &Learner, s: &[f32], a_r: &[f32], a_h: &[f32], expert_in_control: bool) -> Control {
+    fn gate(&mut self, l: &Learner, s: &[f32], a_r: &[f32], a_h: &[f32]) -> Control {
         let discrete = l.spaces.discrete();
-        match self.phase {
-            // Alg. 1 during the warm-up: the expert watches and takes over when f(a_r, a_h) = 1.
-            Phase::WarmUp { .. } => Control { expert_acts: action_differs(a_r, a_h, self.expert_eps, discrete), expert_involved: true },
-            Phase::RobotGated { takeover } => {
-                let q = self.proxy_q.q(s, a_r)[0] as f64;
-                // Alg. 2: a takeover continues from the previous step, or starts when
-                // Q^I(s, a_r) > beta (the switch-to-human gate I^r, Eq. 7).
-                let expert_acts = (takeover && expert_in_control) || q > self.beta;
-                if expert_acts {
-                    // ...until ||a_r - a_h||^2 <= eps: the agreeing step is still the expert's.
-                    let agree = !action_differs(a_r, a_h, self.eps as f32, discrete);
-                    self.phase = Phase::RobotGated { takeover: !agree };
-                }
-                Control { expert_acts, expert_involved: expert_acts }
-            }
-        }
+        let (proxy_q, beta, eps) = (&self.proxy_q, self.beta, self.eps as f32);
+        // The warm-up is Alg. 1 (the expert watches and takes over when f(a_r, a_h) = 1). Then
+        // Alg. 2: a takeover starts when Q^I(s, a_r) > beta (the switch-to-human gate I^r,
+        // Eq. 7) and lasts until ||a_r - a_h||^2 <= eps: the agreeing step is still the expert's.
+        self.gate.control(a_r, a_h, discrete, || proxy_q.q(s, a_r)[0] as f64 > beta, || !action_differs(a_r, a_h, eps, discrete))
     }
 
     fn after_step(&mut self, l: &mut Learner, control: Control) -> Losses {
-        match &mut self.phase {
-            Phase::WarmUp { steps, .. } => {
-                *steps += 1;
-                let mut losses = Losses { policy: l.train_policy(), proxy_q: None };
-                if self.cfg.warmup_steps.is_some() && self.warm_up_done() {
-                    losses.proxy_q = self.finish_warm_up(l).proxy_q;
-                }
-                losses
+        if self.gate.in_warm_up() {
+            let mut losses = Losses { policy: l.train_policy(), proxy_q: None };
+            if let Some(done) = self.gate.after_step() {
+                losses.proxy_q = self.finish_warm_up(l, done).proxy_q;
             }
-            Phase::RobotGated { takeover } => {
-                if control.expert_acts {
-                    // Alg. 2: "Train pi_r on B_h with the loss function Eq. 9".
-                    let demonstration_ended = !*takeover;
-                    let policy = l.train_policy();
-                    if demonstration_ended {
-                        // "After each human demonstration, AIM updates beta" (Sec. 4.3).
-                        self.beta = self.switch_to_human_threshold(l);
-                        if self.cfg.recompute_eps {
-                            self.eps = switch_to_agent_threshold(l);
-                        }
-                    }
-                    Losses { policy, proxy_q: None }
-                } else {
-                    // Alg. 2: "Train Q^I with the loss function J".
-                    let mut total = 0.0;
-                    for _ in 0..l.grad_steps {
-                        total += self.proxy_q_step(l);
-                    }
-                    Losses { policy: None, proxy_q: Some(total / l.grad_steps as f32) }
+            return losses;
+        }
+        if control.expert_acts {
+            // Alg. 2: "Train pi_r on B_h with the loss function Eq. 9".
+            let policy = l.train_policy();
+            if !self.gate.takeover() {
+                // The demonstration ended: "After each human demonstration, AIM updates beta"
+                // (Sec. 4.3).
+                self.beta = self.switch_to_human_threshold(l);
+                if self.cfg.recompute_eps {
+                    self.eps = switch_to_agent_threshold(l);
                 }
             }
+            Losses { policy, proxy_q: None }
+        } else {
+            // Alg. 2: "Train Q^I with the loss function J".
+            let mut total = 0.0;
+            for _ in 0..l.grad_steps {
+                total += self.proxy_q_step(l);
+            }
+            Losses { policy: None, proxy_q: Some(total / l.grad_steps as f32) }
         }
     }
 
     fn after_episode(&mut self, l: &mut Learner) -> Losses {
-        match &mut self.phase {
-            Phase::WarmUp { trajectories, .. } => {
-                *trajectories += 1;
-                if self.cfg.warmup_steps.is_none() && self.warm_up_done() {
-                    return self.finish_warm_up(l);
-                }
-                Losses::default()
-            }
-            Phase::RobotGated { takeover } => {
-                *takeover = false;
-                // beta kept current as Q^I trains on agent steps: also at every episode end.
-                if self.cfg.beta_at_episode_end {
-                    self.beta = self.switch_to_human_threshold(l);
-                }
-                Losses::default()
-            }
+        let gated = !self.gate.in_warm_up();
+        if let Some(done) = self.gate.after_episode() {
+            return self.finish_warm_up(l, done);
         }
+        // beta kept current as Q^I trains on agent steps: also at every episode end.
+        if gated && self.cfg.beta_at_episode_end {
+            self.beta = self.switch_to_human_threshold(l);
+        }
+        Losses::default()
     }
 
     fn in_warm_up(&self) -> bool {
-        matches!(self.phase, Phase::WarmUp { .. })
+        self.gate.in_warm_up()
     }
 
-    fn gate_values(&self) -> GateValues {
-        match self.phase {
-            Phase::WarmUp { .. } => GateValues::default(),
-            Phase::RobotGated { .. } => GateValues { beta: Some(self.beta), eps: Some(self.eps) },
-        }
+    fn gate_values(&self) -> Vec<(&'static str, Option<f64>)> {
+        let gated = !self.gate.in_warm_up();
+        vec![("aim.beta", (gated && self.beta.is_finite()).then_some(self.beta)), ("aim.eps", gated.then_some(self.eps))]
     }
 
-    fn state(&self) -> serde_json::Value {
-        serde_json::json!({ "phase": self.phase, "beta": self.beta, "eps": self.eps })
+    fn save_state(&self) -> String {
+        encode_state(&AimState { phase: self.gate.phase(), beta: self.beta.is_finite().then_some(self.beta), eps: self.eps })
     }
 
-    fn restore(&mut self, state: &serde_json::Value) -> Result<(), String> {
-        self.phase = serde_json::from_value(state["phase"].clone()).map_err(|e| format!("aim phase: {e}"))?;
-        self.beta = state["beta"].as_f64().unwrap_or(f64::INFINITY);
-        self.eps = state["eps"].as_f64().ok_or("aim eps missing")?;
+    fn load_state(&mut self, json: &str) -> Result<(), StateError> {
+        let s: AimState = decode_state(self.kind, json)?;
+        self.gate.restore(s.phase);
+        self.beta = s.beta.unwrap_or(f64::INFINITY);
+        self.eps = s.eps;
         Ok(())
     }
 
@@ -438,7 +410,7 @@ mod tests {
             l.novice.push(&t);
         }
         let spaces = l.spaces.clone();
-        let mut aim = Aim::new(AimConfig::default(), 0.1, QNet::new(&spaces, 1e-4, 3));
+        let mut aim = Aim::new(MethodKind::Aim, AimConfig::default(), 0.1, QNet::new(&spaces, 1e-4, 3));
         let q = aim.proxy_q.q(&l.novice.obs, &l.policy.act_batch(&l.novice.obs));
         let beta = aim.switch_to_human_threshold(&mut l);
         assert_eq!(beta, quantile(&q, 0.95).unwrap() as f64);
@@ -450,20 +422,20 @@ mod tests {
     fn a_takeover_lasts_until_the_actions_agree() {
         let l = learner();
         let s = &l.human.obs[..147];
-        let mut aim = Aim::new(AimConfig::default(), 0.1, QNet::new(&l.spaces, 1e-4, 3));
+        let mut aim = Aim::new(MethodKind::Aim, AimConfig::default(), 0.1, QNet::new(&l.spaces, 1e-4, 3));
         // Warm-up: human-gated, the expert acts exactly where the actions differ.
-        assert_eq!(aim.gate(&l, s, &[1.0], &[2.0], false), Control { expert_acts: true, expert_involved: true });
-        assert_eq!(aim.gate(&l, s, &[2.0], &[2.0], true), Control { expert_acts: false, expert_involved: true });
+        assert_eq!(aim.gate(&l, s, &[1.0], &[2.0]), Control { expert_acts: true, expert_involved: true });
+        assert_eq!(aim.gate(&l, s, &[2.0], &[2.0]), Control { expert_acts: false, expert_involved: true });
         // Robot-gated: Q above beta starts a takeover...
-        aim.phase = Phase::RobotGated { takeover: false };
+        aim.gate.restore(Phase::RobotGated { takeover: false });
         aim.beta = f64::NEG_INFINITY;
-        assert!(aim.gate(&l, s, &[1.0], &[2.0], false).expert_acts);
+        assert!(aim.gate(&l, s, &[1.0], &[2.0]).expert_acts);
         // ...which continues while they differ, whatever Q says,
         aim.beta = f64::INFINITY;
-        assert!(aim.gate(&l, s, &[3.0], &[2.0], true).expert_acts);
+        assert!(aim.gate(&l, s, &[3.0], &[2.0]).expert_acts);
         // the agreeing step is still the expert's,
-        assert_eq!(aim.gate(&l, s, &[2.0], &[2.0], true), Control { expert_acts: true, expert_involved: true });
+        assert_eq!(aim.gate(&l, s, &[2.0], &[2.0]), Control { expert_acts: true, expert_involved: true });
         // and then the agent drives again without involving the expert.
-        assert_eq!(aim.gate(&l, s, &[0.0], &[2.0], true), Control { expert_acts: false, expert_involved: false });
+        assert_eq!(aim.gate(&l, s, &[0.0], &[2.0]), Control { expert_acts: false, expert_involved: false });
     }
 }

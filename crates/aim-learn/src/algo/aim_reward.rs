@@ -26,9 +26,9 @@
 //! counterpart of AIM's clip to its label range [-1, 1] (the max over unlabelled actions feeds
 //! back either way).
 
-use super::aim::{Aim, AimConfig, Objective};
+use super::aim::Aim;
 use super::Learner;
-use crate::agent::{QLabel, QNet};
+use crate::agent::QLabel;
 use crate::buffer::sample_union_marked;
 use crate::gate::action_differs;
 
@@ -36,11 +36,6 @@ use crate::gate::action_differs;
 pub const R_HUMAN: f32 = -1.0;
 /// r(s, a_r) at an intervention where the agent's action differs (the paper's -1).
 pub const R_AGENT: f32 = 1.0;
-
-/// The "AIM - reward" method: AIM whose Q^I is trained by [`reward_td_step`].
-pub fn aim_reward(cfg: AimConfig, expert_eps: f32, proxy_q: QNet) -> Aim {
-    Aim::new(cfg, expert_eps, proxy_q).variant("aim-reward", Objective::Reward)
-}
 
 /// The rewards of one B_h sample: r(s, a_h), and r(s, a_r) where f(a_r, a_h) = 1.
 fn intervention_rewards(a_h: &[f32], a_r: &[f32], eps: f32, discrete: bool) -> (f32, Option<f32>) {
@@ -55,8 +50,9 @@ fn reward_td_target(gamma: f32, reward: f32, terminated: bool, next_max: f32) ->
 }
 
 /// One gradient step of the reward-labelled TD loss on Q^I, then the Polyak update of the target
-/// (what [`Aim`] runs in place of J = J_AIM + J_TD).
-pub(crate) fn reward_td_step(aim: &mut Aim, l: &mut Learner) -> f32 {
+/// (what [`Aim`] runs in place of J = J_AIM + J_TD: `MethodKind::AimReward` passes it in with
+/// [`Aim::with_objective`]).
+pub fn reward_td_step(aim: &mut Aim, l: &mut Learner) -> f32 {
     if l.human.is_empty() {
         return 0.0;
     }
@@ -99,8 +95,9 @@ pub(crate) fn reward_td_step(aim: &mut Aim, l: &mut Learner) -> f32 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::agent::{Policy, Spaces};
-    use crate::algo::Method;
+    use crate::agent::{Policy, QNet, Spaces};
+    use crate::algo::aim::AimConfig;
+    use crate::algo::{Method, MethodKind};
     use crate::buffer::{Buffer, Transition};
     use aim_envs::rng::Pcg64;
 
@@ -148,8 +145,8 @@ mod tests {
         // a net trained on those labels must come out identical to the method's.
         let mut l = learner();
         let spaces = l.spaces.clone();
-        let mut m = aim_reward(AimConfig::default(), 0.1, QNet::new(&spaces, 1e-3, 3));
-        assert_eq!(m.name(), "aim-reward");
+        let mut m = Aim::new(MethodKind::AimReward, AimConfig::default(), 0.1, QNet::new(&spaces, 1e-3, 3)).with_objective(reward_td_step);
+        assert_eq!(m.kind(), MethodKind::AimReward);
         let mut rng = l.rng.clone();
         let human = l.human.sample(8, &mut rng);
         let (td, from_human) = sample_union_marked(&l.human, &l.novice, 8, &mut rng);

@@ -31,13 +31,10 @@
 //! `tau = Some(t)` adds Menda's discrepancy rule ||a_r - a_h||^2 > t (squared, like every other
 //! distance here) and then counts every step as expert-involved.
 
-use std::path::Path;
-
-use super::{GateValues, Learner, Losses, Method};
-use crate::agent::{Policy, Spaces};
+use super::{decode_state, encode_state, Learner, Losses, Method, MethodKind, StateError};
+use crate::agent::Spaces;
 use crate::ensemble::{Ensemble, EnsembleState};
-use crate::gate::{action_differs, action_distance, Control};
-use crate::nets::NetError;
+use crate::gate::{action_differs, action_distance, Control, Phase, RobotGate, WarmUp};
 
 /// Ensemble-DAgger's options; defaults from the AIM paper's appendix tables.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -86,28 +83,29 @@ impl EnsembleDaggerConfig {
     }
 }
 
-/// Where the method is.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
-enum Phase {
-    /// BC warm-up; counts its steps.
-    WarmUp { steps: u64 },
-    /// Robot-gated; `takeover` is true while the expert keeps control.
-    RobotGated { takeover: bool },
-}
-
 pub struct EnsembleDagger {
     pub cfg: EnsembleDaggerConfig,
     pub ensemble: Ensemble,
-    phase: Phase,
+    /// Who is in control: the BC warm-up, then the takeovers.
+    gate: RobotGate,
     /// The switch-back threshold (AIM Eq. 8).
     eps: f64,
+}
+
+/// What Ensemble-DAgger resumes from besides its networks.
+#[derive(serde::Serialize, serde::Deserialize)]
+struct EnsembleDaggerState {
+    phase: Phase,
+    eps: f64,
+    ensemble: EnsembleState,
 }
 
 impl EnsembleDagger {
     /// `cfg` must be resolved ([`EnsembleDaggerConfig::resolve`]).
     pub fn new(cfg: EnsembleDaggerConfig, spaces: &Spaces, lr: f32, seed: u64) -> Self {
         let ensemble = Ensemble::new(spaces, cfg.members, lr, seed);
-        Self { cfg, ensemble, phase: Phase::WarmUp { steps: 0 }, eps: 0.0 }
+        let gate = RobotGate::new(WarmUp::ExpertDrives { steps: cfg.warmup_steps.unwrap_or(0) });
+        Self { cfg, ensemble, gate, eps: 0.0 }
     }
 
     fn chi(&self) -> f64 {
@@ -115,47 +113,28 @@ impl EnsembleDagger {
     }
 }
 
-/// eps (AIM Eq. 8) = E_{(s, a_h) in B_h}[||a_r(s) - a_h||^2] for the ensemble's a_r (for discrete
-/// actions: the rate of disagreement). Shared with Thrifty-DAgger (its beta_R).
-pub(crate) fn mean_discrepancy(ensemble: &Ensemble, l: &Learner) -> f64 {
-    if l.human.is_empty() {
-        return 0.0;
-    }
-    let a_r = ensemble.act_batch(&l.human.obs);
-    let ad = l.spaces.act_dim;
-    let discrete = l.spaces.discrete();
-    let total: f64 = (0..l.human.len()).map(|i| action_distance(&a_r[i * ad..(i + 1) * ad], &l.human.actions[i * ad..(i + 1) * ad], discrete) as f64).sum();
-    total / l.human.len() as f64
-}
-
 impl Method for EnsembleDagger {
-    fn name(&self) -> &'static str {
-        "ensemble-dagger"
+    fn ensemble(&self) -> Option<&Ensemble> {
+        Some(&self.ensemble)
     }
 
-    fn act(&self, s: &[f32]) -> Option<Vec<f32>> {
-        Some(self.ensemble.act(s))
+    fn ensemble_mut(&mut self) -> Option<&mut Ensemble> {
+        Some(&mut self.ensemble)
     }
 
-    fn gate(&mut self, l: &Learner, s: &[f32], a_r: &[f32], a_h: &[f32], expert_in_control: bool) -> Control {
+    fn kind(&self) -> MethodKind {
+        MethodKind::EnsembleDagger
+    }
+
+    fn gate(&mut self, l: &Learner, s: &[f32], a_r: &[f32], a_h: &[f32]) -> Control {
         let discrete = l.spaces.discrete();
-        match self.phase {
-            // The BC warm-up: the expert drives.
-            Phase::WarmUp { .. } => Control { expert_acts: true, expert_involved: true },
-            Phase::RobotGated { takeover } => {
-                // Menda's doubt rule: hand over where the ensemble disagrees, Var(a_r) > chi...
-                let doubt = self.ensemble.variance(s)[0] as f64 > self.chi();
-                // ...and, where enabled, the discrepancy rule (the expert watching).
-                let discrepancy = self.cfg.tau.is_some_and(|t| action_distance(a_r, a_h, discrete) as f64 > t);
-                let expert_acts = (takeover && expert_in_control) || doubt || discrepancy;
-                if expert_acts {
-                    // The expert keeps control until ||a_r - a_h||^2 <= eps; that step is its own.
-                    let agree = !action_differs(a_r, a_h, self.eps as f32, discrete);
-                    self.phase = Phase::RobotGated { takeover: !agree };
-                }
-                Control { expert_acts, expert_involved: expert_acts || self.cfg.tau.is_some() }
-            }
-        }
+        let (ensemble, chi, tau, eps) = (&self.ensemble, self.chi(), self.cfg.tau, self.eps as f32);
+        // Switch to human: Menda's doubt rule, the ensemble disagrees (Var(a_r) > chi), or, where
+        // enabled, the discrepancy rule (the expert watching every step). Back: once
+        // ||a_r - a_h||^2 <= eps, that step still the expert's. The warm-up: the expert drives.
+        let to_human = || ensemble.variance(s)[0] as f64 > chi || tau.is_some_and(|t| action_distance(a_r, a_h, discrete) as f64 > t);
+        let c = self.gate.control(a_r, a_h, discrete, to_human, || !action_differs(a_r, a_h, eps, discrete));
+        Control { expert_involved: c.expert_involved || tau.is_some(), ..c }
     }
 
     fn after_step(&mut self, l: &mut Learner, control: Control) -> Losses {
@@ -166,66 +145,45 @@ impl Method for EnsembleDagger {
         } else {
             None
         };
-        if let Phase::WarmUp { steps } = &mut self.phase {
-            *steps += 1;
-            if *steps >= self.cfg.warmup_steps.unwrap_or(0) {
-                self.eps = mean_discrepancy(&self.ensemble, l);
-                self.phase = Phase::RobotGated { takeover: false };
-            }
+        if self.gate.after_step().is_some() {
+            // The end of the warm-up: eps (AIM Eq. 8) with the ensemble's a_r.
+            self.eps = l.mean_discrepancy(|obs| self.ensemble.act_batch(obs));
         }
         Losses { policy, proxy_q: None }
     }
 
     fn after_episode(&mut self, _l: &mut Learner) -> Losses {
-        if let Phase::RobotGated { takeover } = &mut self.phase {
-            *takeover = false;
-        }
+        self.gate.after_episode();
         Losses::default()
     }
 
     fn in_warm_up(&self) -> bool {
-        matches!(self.phase, Phase::WarmUp { .. })
+        self.gate.in_warm_up()
     }
 
-    /// beta: chi (the switch-to-human threshold); eps: the switch-back threshold.
-    fn gate_values(&self) -> GateValues {
-        match self.phase {
-            Phase::WarmUp { .. } => GateValues::default(),
-            Phase::RobotGated { .. } => GateValues { beta: Some(self.chi()), eps: Some(self.eps) },
-        }
+    /// chi (the switch-to-human threshold) and eps (the switch-back threshold).
+    fn gate_values(&self) -> Vec<(&'static str, Option<f64>)> {
+        let gated = !self.gate.in_warm_up();
+        vec![("ensemble_dagger.chi", gated.then_some(self.chi())), ("ensemble_dagger.eps", gated.then_some(self.eps))]
     }
 
-    fn state(&self) -> serde_json::Value {
-        serde_json::json!({ "phase": self.phase, "eps": self.eps, "ensemble": self.ensemble.state() })
+    fn save_state(&self) -> String {
+        encode_state(&EnsembleDaggerState { phase: self.gate.phase(), eps: self.eps, ensemble: self.ensemble.state() })
     }
 
-    fn restore(&mut self, state: &serde_json::Value) -> Result<(), String> {
-        self.phase = serde_json::from_value(state["phase"].clone()).map_err(|e| format!("ensemble-dagger phase: {e}"))?;
-        self.eps = state["eps"].as_f64().ok_or("ensemble-dagger eps missing")?;
-        let e: EnsembleState = serde_json::from_value(state["ensemble"].clone()).map_err(|e| format!("ensemble-dagger ensemble: {e}"))?;
-        self.ensemble.restore(&e)
+    fn load_state(&mut self, json: &str) -> Result<(), StateError> {
+        let s: EnsembleDaggerState = decode_state(MethodKind::EnsembleDagger, json)?;
+        self.gate.restore(s.phase);
+        self.eps = s.eps;
+        self.ensemble.restore(&s.ensemble).map_err(|why| StateError { method: "ensemble-dagger", source: serde::de::Error::custom(why) })
     }
 
-    fn policies(&self) -> Vec<(String, &Policy)> {
-        self.ensemble.named()
-    }
-
-    fn policies_mut(&mut self) -> Vec<(String, &mut Policy)> {
-        self.ensemble.named_mut()
-    }
-
-    fn save_checkpoint(&self, _policy: &Policy, path: &Path) -> Result<(), NetError> {
-        self.ensemble.save(path)
-    }
-
-    fn load_checkpoint(&mut self, _policy: &mut Policy, path: &Path) -> Result<(), NetError> {
-        self.ensemble.load(path)
-    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::agent::Policy;
     use crate::agent::Spaces;
     use crate::buffer::{Buffer, Transition};
     use crate::train::TrainConfig;
@@ -265,7 +223,7 @@ mod tests {
         let m = method(&l, None);
         let a = m.ensemble.act_batch(&l.human.obs);
         let expected: f64 = (0..10).map(|i| action_distance(&a[2 * i..2 * i + 2], &l.human.actions[2 * i..2 * i + 2], false) as f64).sum::<f64>() / 10.0;
-        assert_eq!(mean_discrepancy(&m.ensemble, &l), expected);
+        assert_eq!(l.mean_discrepancy(|o| m.ensemble.act_batch(o)), expected);
     }
 
     #[test]
@@ -274,40 +232,42 @@ mod tests {
         let mut m = method(&l, None);
         let s = [0.5, 1.0, -0.5];
         // Warm-up: the expert drives.
-        assert_eq!(m.gate(&l, &s, &[0.0, 0.0], &[0.0, 0.0], false), Control { expert_acts: true, expert_involved: true });
-        m.phase = Phase::RobotGated { takeover: false };
+        assert_eq!(m.gate(&l, &s, &[0.0, 0.0], &[0.0, 0.0]), Control { expert_acts: true, expert_involved: true });
+        m.gate.restore(Phase::RobotGated { takeover: false });
         m.eps = 0.01;
         let var = m.ensemble.variance(&s)[0] as f64;
         // Variance above chi: the expert acts (robot-gated: only then involved)...
         m.cfg.chi = Some(var * 0.5);
-        assert_eq!(m.gate(&l, &s, &[0.0, 0.0], &[1.0, 0.0], false), Control { expert_acts: true, expert_involved: true });
+        assert_eq!(m.gate(&l, &s, &[0.0, 0.0], &[1.0, 0.0]), Control { expert_acts: true, expert_involved: true });
         // ...and keeps control while the actions differ, whatever the variance,
         m.cfg.chi = Some(var * 2.0);
-        assert!(m.gate(&l, &s, &[0.0, 0.0], &[1.0, 0.0], true).expert_acts);
+        assert!(m.gate(&l, &s, &[0.0, 0.0], &[1.0, 0.0]).expert_acts);
         // the agreeing step is still the expert's,
-        assert!(m.gate(&l, &s, &[0.0, 0.0], &[0.05, 0.0], true).expert_acts);
+        assert!(m.gate(&l, &s, &[0.0, 0.0], &[0.05, 0.0]).expert_acts);
         // then the agent drives, unwatched, while the variance is below chi.
-        assert_eq!(m.gate(&l, &s, &[0.0, 0.0], &[1.0, 0.0], true), Control { expert_acts: false, expert_involved: false });
+        assert_eq!(m.gate(&l, &s, &[0.0, 0.0], &[1.0, 0.0]), Control { expert_acts: false, expert_involved: false });
         // A new episode ends a takeover.
-        m.phase = Phase::RobotGated { takeover: true };
-        assert!(!m.gate(&l, &s, &[0.0, 0.0], &[1.0, 0.0], false).expert_acts);
+        let mut l = l;
+        m.gate.restore(Phase::RobotGated { takeover: true });
+        m.after_episode(&mut l);
+        assert!(!m.gate(&l, &s, &[0.0, 0.0], &[1.0, 0.0]).expert_acts);
     }
 
     #[test]
     fn the_discrepancy_rule_watches_every_step() {
         let l = learner();
         let mut m = method(&l, Some(0.1));
-        m.phase = Phase::RobotGated { takeover: false };
+        m.gate.restore(Phase::RobotGated { takeover: false });
         m.cfg.chi = Some(f64::MAX);
-        assert_eq!(m.gate(&l, &[0.0; 3], &[0.0, 0.0], &[0.2, 0.0], false), Control { expert_acts: false, expert_involved: true });
-        assert_eq!(m.gate(&l, &[0.0; 3], &[0.0, 0.0], &[0.5, 0.0], false), Control { expert_acts: true, expert_involved: true });
+        assert_eq!(m.gate(&l, &[0.0; 3], &[0.0, 0.0], &[0.2, 0.0]), Control { expert_acts: false, expert_involved: true });
+        assert_eq!(m.gate(&l, &[0.0; 3], &[0.0, 0.0], &[0.5, 0.0]), Control { expert_acts: true, expert_involved: true });
     }
 
     #[test]
     fn the_ensemble_trains_after_expert_steps_only_unless_asked() {
         let mut l = learner();
         let mut m = method(&l, None);
-        m.phase = Phase::RobotGated { takeover: false };
+        m.gate.restore(Phase::RobotGated { takeover: false });
         let agent = Control { expert_acts: false, expert_involved: false };
         let expert = Control { expert_acts: true, expert_involved: true };
         assert!(m.after_step(&mut l, agent).policy.is_none(), "B_h did not grow: no BC step");
@@ -317,14 +277,8 @@ mod tests {
     }
 
     fn tiny(seed: u64) -> TrainConfig {
-        let mut c = TrainConfig::new("MiniGrid-MultiRoom-N2-S4-v0", "ensemble-dagger");
-        c.seed = seed;
-        c.budget = 150;
-        c.eval_every = 50;
-        c.eval_episodes = 2;
-        c.batch_size = Some(16);
-        c.grad_steps = Some(2);
-        c.max_total_steps = Some(400);
+        let mut c = crate::train::test_support::tiny(MethodKind::EnsembleDagger, seed);
+        (c.budget, c.eval_every, c.eval_episodes, c.max_total_steps) = (150, 50, 2, Some(400));
         c.ensemble_dagger.warmup_steps = Some(40);
         c
     }

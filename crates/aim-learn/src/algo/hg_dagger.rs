@@ -3,7 +3,7 @@
 //! `f(a_r, a_h) = 1` (paper Eq. 2, label `expeq`), handing back when they agree. Only expert
 //! steps are learned from (B_h); pi_r is trained by BC on B_h after every step.
 
-use super::{Learner, Losses, Method};
+use super::{Learner, Losses, Method, MethodKind};
 use crate::gate::{action_differs, Control};
 
 pub struct HgDagger {
@@ -12,13 +12,13 @@ pub struct HgDagger {
 }
 
 impl Method for HgDagger {
-    fn name(&self) -> &'static str {
-        "hg-dagger"
+    fn kind(&self) -> MethodKind {
+        MethodKind::HgDagger
     }
 
     /// Alg. 1: the human observes (s, a_r) and intervenes when f(a_r, a_h) = 1. Every step is
     /// expert-involved: the human monitors all of them.
-    fn gate(&mut self, l: &Learner, _s: &[f32], a_r: &[f32], a_h: &[f32], _: bool) -> Control {
+    fn gate(&mut self, l: &Learner, _s: &[f32], a_r: &[f32], a_h: &[f32]) -> Control {
         Control { expert_acts: action_differs(a_r, a_h, self.expert_eps, l.spaces.discrete()), expert_involved: true }
     }
 

@@ -1,11 +1,16 @@
 //! The methods, one file each, on the shared [`Learner`] (policy, buffers, generator) and gate
 //! machinery ([`crate::gate`]). Each file holds only what makes its method different: the gate
 //! (who controls a step) and what is trained after it.
+//!
+//! [`MethodKind`] is the list of methods: its name, its builder, its own checks of the
+//! configuration, and its place in a sweep's schedule. Adding a method is one new file here
+//! plus one variant of [`MethodKind`] (with its arms in the `match`es below).
 
 use aim_envs::rng::Pcg64;
 
-use crate::agent::{Policy, Spaces};
+use crate::agent::{Policy, QNet, Spaces};
 use crate::buffer::Buffer;
+use crate::ensemble::Ensemble;
 use crate::gate::Control;
 
 pub mod aim;
@@ -13,11 +18,166 @@ pub mod aim_reward;
 pub mod bc;
 pub mod ensemble_dagger;
 pub mod hg_dagger;
-pub mod thrifty_dagger;
 pub mod pvp;
+pub mod thrifty_dagger;
 
-/// The method names accepted by `aim train --method`.
-pub const METHODS: &[&str] = &["aim", "bc", "hg-dagger", "ensemble-dagger", "thrifty-dagger", "pvp", "aim-no-td", "aim-reward"];
+use aim::{Aim, AimConfig};
+use ensemble_dagger::{EnsembleDagger, EnsembleDaggerConfig};
+use pvp::{Pvp, PvpActor, PvpConfig};
+use thrifty_dagger::{ThriftyDagger, ThriftyDaggerConfig};
+
+/// Every method `aim train --method` accepts.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Serialize, serde::Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+#[clap(rename_all = "kebab-case")]
+pub enum MethodKind {
+    /// AIM (paper Alg. 2), robot-gated by the proxy Q-function.
+    Aim,
+    /// Behaviour cloning: the expert drives every step.
+    Bc,
+    /// HG-DAgger: human-gated, the expert takes over where f(a_r, a_h) = 1.
+    HgDagger,
+    /// Ensemble-DAgger: robot-gated by the variance of an ensemble.
+    EnsembleDagger,
+    /// Thrifty-DAgger: robot-gated by novelty and risk.
+    ThriftyDagger,
+    /// PVP: human-gated, with a proxy value.
+    Pvp,
+    /// The ablation "AIM - no TD" (paper Table 4): J_TD = 0.
+    AimNoTd,
+    /// The ablation "AIM - reward" (paper Table 4): Q^I by TD on intervention rewards.
+    AimReward,
+}
+
+impl MethodKind {
+    /// Every method, in the order of help texts and tables.
+    pub const ALL: [MethodKind; 8] = [
+        MethodKind::Aim,
+        MethodKind::Bc,
+        MethodKind::HgDagger,
+        MethodKind::EnsembleDagger,
+        MethodKind::ThriftyDagger,
+        MethodKind::Pvp,
+        MethodKind::AimNoTd,
+        MethodKind::AimReward,
+    ];
+
+    /// The name in configs, flags, run directories and tables.
+    pub fn name(self) -> &'static str {
+        match self {
+            MethodKind::Aim => "aim",
+            MethodKind::Bc => "bc",
+            MethodKind::HgDagger => "hg-dagger",
+            MethodKind::EnsembleDagger => "ensemble-dagger",
+            MethodKind::ThriftyDagger => "thrifty-dagger",
+            MethodKind::Pvp => "pvp",
+            MethodKind::AimNoTd => "aim-no-td",
+            MethodKind::AimReward => "aim-reward",
+        }
+    }
+
+    /// The known names, comma-separated, for messages.
+    pub fn names() -> String {
+        Self::ALL.map(Self::name).join(", ")
+    }
+
+    /// Where the method's runs fall in a sweep's longest-first schedule (0 first): the methods
+    /// that train networks on every step of up to 5 x budget steps first (Thrifty-DAgger's twin
+    /// critics, AIM's proxy Q), the ensembles trained on expert steps next, the human-gated runs
+    /// of `budget` steps last.
+    pub fn cost_rank(self) -> usize {
+        match self {
+            MethodKind::ThriftyDagger => 0,
+            MethodKind::AimReward => 1,
+            MethodKind::Aim => 2,
+            MethodKind::AimNoTd => 3,
+            MethodKind::EnsembleDagger => 4,
+            MethodKind::Pvp => 5,
+            MethodKind::HgDagger => 6,
+            MethodKind::Bc => 7,
+        }
+    }
+
+    /// The method's own settings on top of the tables: the ablations are AIM with one part
+    /// changed; some options need a kind of action space.
+    pub fn resolve(self, o: &mut MethodOptions, spaces: &Spaces) -> Result<(), String> {
+        match self {
+            // "AIM - no TD": J = J_AIM.
+            MethodKind::AimNoTd => o.aim.td = false,
+            MethodKind::Pvp if o.pvp.actor == PvpActor::QGreedy && !spaces.discrete() => {
+                return Err("`pvp.actor`: `q-greedy` needs discrete actions (for continuous ones: `td3`)".into())
+            }
+            MethodKind::Pvp if o.pvp.actor == PvpActor::Td3 && spaces.discrete() => {
+                return Err("`pvp.actor`: `td3` needs continuous actions (for discrete ones: `q-greedy`)".into())
+            }
+            _ => {}
+        }
+        Ok(())
+    }
+
+    /// Builds the method from resolved options; `seed` seeds its networks.
+    pub fn build(self, o: &MethodOptions, spaces: &Spaces, seed: u64) -> Box<dyn Method> {
+        let q = || QNet::new(spaces, o.lr, seed);
+        match self {
+            MethodKind::Bc => Box::new(bc::Bc),
+            MethodKind::HgDagger => Box::new(hg_dagger::HgDagger { expert_eps: o.expert_eps }),
+            MethodKind::Aim | MethodKind::AimNoTd => Box::new(Aim::new(self, o.aim.clone(), o.expert_eps, q())),
+            MethodKind::AimReward => Box::new(Aim::new(self, o.aim.clone(), o.expert_eps, q()).with_objective(aim_reward::reward_td_step)),
+            MethodKind::Pvp => Box::new(Pvp::new(o.pvp.clone(), o.expert_eps, q())),
+            MethodKind::EnsembleDagger => Box::new(EnsembleDagger::new(o.ensemble_dagger.clone(), spaces, o.lr, seed)),
+            MethodKind::ThriftyDagger => Box::new(ThriftyDagger::new(o.thrifty_dagger.clone(), spaces, o.lr, seed)),
+        }
+    }
+
+    /// The name of the metrics column of the method's second loss, where it has one.
+    pub fn aux_loss_column(self) -> Option<&'static str> {
+        match self {
+            MethodKind::Aim | MethodKind::AimNoTd | MethodKind::AimReward => Some("aim.proxy_q_loss"),
+            MethodKind::Pvp => Some("pvp.proxy_q_loss"),
+            MethodKind::ThriftyDagger => Some("thrifty_dagger.risk_q_loss"),
+            MethodKind::Bc | MethodKind::HgDagger | MethodKind::EnsembleDagger => None,
+        }
+    }
+}
+
+impl std::fmt::Display for MethodKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl std::str::FromStr for MethodKind {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        Self::ALL.into_iter().find(|m| m.name() == s).ok_or_else(|| format!("unknown method `{s}`; known: {}", Self::names()))
+    }
+}
+
+/// What the builders read: the learning rate, the simulated human's eps, and every method's
+/// table.
+#[derive(Debug, Clone, PartialEq)]
+pub struct MethodOptions {
+    pub lr: f32,
+    /// The simulated human's eps in f(a_r, a_h) for continuous actions (discrete: unused).
+    pub expert_eps: f32,
+    pub aim: AimConfig,
+    pub ensemble_dagger: EnsembleDaggerConfig,
+    pub thrifty_dagger: ThriftyDaggerConfig,
+    pub pvp: PvpConfig,
+}
+
+impl MethodOptions {
+    /// Fills every table's environment-dependent defaults (`grid`: MiniGrid) and checks each
+    /// table's values.
+    pub fn resolve(&mut self, grid: bool) -> Result<(), String> {
+        self.ensemble_dagger.resolve(grid);
+        self.thrifty_dagger.resolve(grid);
+        self.aim.validate()?;
+        self.pvp.validate()?;
+        self.ensemble_dagger.validate()?;
+        self.thrifty_dagger.validate()
+    }
+}
 
 /// Shared by every method: pi_r, B_h, B_r, and the generator of minibatches.
 #[derive(Clone)]
@@ -48,30 +208,54 @@ impl Learner {
         }
         Some(total / self.grad_steps as f32)
     }
+
+    /// eps of Eq. 8 over B_h for the agent's batch action `act_batch` (pi_r, or an ensemble's):
+    /// [`crate::gate::mean_discrepancy`].
+    pub fn mean_discrepancy(&self, act_batch: impl FnOnce(&[f32]) -> Vec<f32>) -> f64 {
+        if self.human.is_empty() {
+            return 0.0;
+        }
+        let a_r = act_batch(&self.human.obs);
+        crate::gate::mean_discrepancy(&a_r, &self.human.actions, self.spaces.act_dim, self.spaces.discrete())
+    }
 }
 
 /// What a step's training produced, for the metrics.
 #[derive(Debug, Clone, Copy, Default)]
 pub struct Losses {
     pub policy: Option<f32>,
+    /// The method's second loss (AIM's and PVP's proxy Q, Thrifty-DAgger's risk critics): its
+    /// column is [`MethodKind::aux_loss_column`].
     pub proxy_q: Option<f32>,
 }
 
-/// The gate's current thresholds, for the metrics (None where a method has none).
-#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize, serde::Deserialize)]
-pub struct GateValues {
-    pub beta: Option<f64>,
-    pub eps: Option<f64>,
+/// A method's resumable state could not be read back.
+#[derive(Debug, thiserror::Error)]
+#[error("the saved state of `{method}` does not fit: {source}")]
+pub struct StateError {
+    pub method: &'static str,
+    #[source]
+    pub source: serde_json::Error,
+}
+
+/// Encodes a method's typed state (see [`Method::save_state`]).
+pub fn encode_state<T: serde::Serialize>(state: &T) -> String {
+    serde_json::to_string(state).expect("method states serialise")
+}
+
+/// Decodes a method's typed state (see [`Method::load_state`]).
+pub fn decode_state<T: serde::de::DeserializeOwned>(method: MethodKind, json: &str) -> Result<T, StateError> {
+    serde_json::from_str(json).map_err(|source| StateError { method: method.name(), source })
 }
 
 /// One interactive learning method.
 pub trait Method: Send {
-    fn name(&self) -> &'static str;
+    fn kind(&self) -> MethodKind;
 
-    /// The gate: at encoded state `s` the agent proposes `a_r` and the expert would take
-    /// `a_h`; `expert_in_control` says whether the expert controlled the previous step of this
-    /// episode. Decides who acts and whether the expert had to watch.
-    fn gate(&mut self, learner: &Learner, s: &[f32], a_r: &[f32], a_h: &[f32], expert_in_control: bool) -> Control;
+    /// The gate: at encoded state `s` the agent proposes `a_r` and the expert would take `a_h`.
+    /// Decides who acts and whether the expert had to watch (robot-gated methods through their
+    /// [`crate::gate::RobotGate`], which knows whether a takeover goes on).
+    fn gate(&mut self, learner: &Learner, s: &[f32], a_r: &[f32], a_h: &[f32]) -> Control;
 
     /// Called after the step was stored in B_h (expert acted) or B_r (agent acted).
     fn after_step(&mut self, learner: &mut Learner, control: Control) -> Losses;
@@ -81,53 +265,93 @@ pub trait Method: Send {
         Losses::default()
     }
 
-    fn gate_values(&self) -> GateValues {
-        GateValues::default()
+    /// The gate's thresholds for the metrics, each under its column name (`aim.beta`,
+    /// `ensemble_dagger.chi`, ...); the same names at every call, None where not set yet.
+    fn gate_values(&self) -> Vec<(&'static str, Option<f64>)> {
+        Vec::new()
     }
 
-    /// Still in a human-gated warm-up (AIM's first trajectories).
+    /// Still in a warm-up (AIM's human-gated trajectories, the ensembles' BC steps).
     fn in_warm_up(&self) -> bool {
         false
     }
 
-    /// The method's own state for resuming (networks are saved by [`Method::save_nets`]).
-    fn state(&self) -> serde_json::Value {
-        serde_json::Value::Null
+    /// The method's own resumable state besides networks (a typed struct, [`encode_state`]).
+    fn save_state(&self) -> String {
+        "null".into()
     }
-    fn restore(&mut self, _state: &serde_json::Value) -> Result<(), String> {
+    fn load_state(&mut self, _json: &str) -> Result<(), StateError> {
         Ok(())
     }
-    /// Networks of the method besides pi_r, by name, for checkpoints.
-    fn nets(&self) -> Vec<(&'static str, &crate::agent::QNet)> {
+    /// Networks of the method besides pi_r, by name, for the resumable state.
+    fn nets(&self) -> Vec<(&'static str, &QNet)> {
         Vec::new()
     }
-    fn nets_mut(&mut self) -> Vec<(&'static str, &mut crate::agent::QNet)> {
+    fn nets_mut(&mut self) -> Vec<(&'static str, &mut QNet)> {
         Vec::new()
+    }
+
+    /// The ensemble the method acts with instead of pi_r (Ensemble-DAgger, Thrifty-DAgger):
+    /// a_r is its action, its members are saved in the state and it is the checkpoint.
+    fn ensemble(&self) -> Option<&Ensemble> {
+        None
+    }
+    fn ensemble_mut(&mut self) -> Option<&mut Ensemble> {
+        None
     }
 
     /// The agent's proposal a_r at encoded state `s`, where the method acts with something
     /// other than pi_r (an ensemble); None: a_r = mu_r(s) of `learner.policy`. The training loop
     /// and the evaluations act with it.
-    fn act(&self, _s: &[f32]) -> Option<Vec<f32>> {
-        None
+    fn act(&self, s: &[f32]) -> Option<Vec<f32>> {
+        self.ensemble().map(|e| e.act(s))
     }
     /// Called right after the step was stored (in B_h when `control.expert_acts`, else B_r: it
     /// is that buffer's last row), with the environment's task-success flag of the step.
     fn observe_success(&mut self, _learner: &Learner, _control: Control, _success: bool) {}
     /// Policies of the method besides pi_r (ensemble members), by name, for the resumable state.
     fn policies(&self) -> Vec<(String, &Policy)> {
-        Vec::new()
+        self.ensemble().map(Ensemble::named).unwrap_or_default()
     }
     fn policies_mut(&mut self) -> Vec<(String, &mut Policy)> {
-        Vec::new()
+        self.ensemble_mut().map(Ensemble::named_mut).unwrap_or_default()
     }
-    /// Writes what the method acts with to a checkpoint (`best`/`last.safetensors`); default:
-    /// pi_r's weights.
+    /// Writes what the method acts with (pi_r, or its ensemble) to a checkpoint
+    /// (`best`/`last.safetensors`).
     fn save_checkpoint(&self, policy: &Policy, path: &std::path::Path) -> Result<(), crate::nets::NetError> {
-        policy.save(path)
+        match self.ensemble() {
+            Some(e) => e.save(path),
+            None => policy.save(path),
+        }
     }
     /// Reads a checkpoint written by [`Method::save_checkpoint`] (`aim eval`).
     fn load_checkpoint(&mut self, policy: &mut Policy, path: &std::path::Path) -> Result<(), crate::nets::NetError> {
-        policy.load(path)
+        match self.ensemble_mut() {
+            Some(e) => e.load(path),
+            None => policy.load(path),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn names_round_trip_and_ranks_are_distinct() {
+        let mut ranks: Vec<usize> = MethodKind::ALL.iter().map(|m| m.cost_rank()).collect();
+        ranks.sort_unstable();
+        ranks.dedup();
+        assert_eq!(ranks.len(), MethodKind::ALL.len());
+        for m in MethodKind::ALL {
+            assert_eq!(m.name().parse::<MethodKind>().unwrap(), m);
+            let json = serde_json::to_string(&m).unwrap();
+            assert_eq!(json, format!("\"{}\"", m.name()));
+            assert_eq!(<MethodKind as clap::ValueEnum>::from_str(m.name(), false).unwrap(), m);
+        }
+        let e = "dagger".parse::<MethodKind>().unwrap_err();
+        assert!(e.contains("unknown method `dagger`") && e.contains("hg-dagger"), "{e}");
+        assert!(MethodKind::ThriftyDagger.cost_rank() < MethodKind::Aim.cost_rank());
+        assert!(MethodKind::Aim.cost_rank() < MethodKind::Bc.cost_rank());
     }
 }

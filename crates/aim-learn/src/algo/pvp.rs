@@ -43,7 +43,7 @@
 //! The authors' simulated expert took over when the density of a_r
 //! under its Gaussian fell below 1 - free_level (0.95); ours are deterministic, so the gate is f.
 
-use super::{Learner, Losses, Method};
+use super::{Learner, Losses, Method, MethodKind};
 use crate::agent::{Policy, QLabel, QNet};
 use crate::buffer::{sample_balanced, sample_union, sample_union_marked};
 use crate::gate::{action_differs, Control};
@@ -84,6 +84,16 @@ pub enum PvpActor {
 impl Default for PvpConfig {
     fn default() -> Self {
         Self { gamma: 0.99, tau: 0.005, takeover_start_stop_td: true, balanced: true, clip_td: false, actor: PvpActor::Bc }
+    }
+}
+
+impl PvpConfig {
+    /// Checks the `[pvp]` table.
+    pub fn validate(&self) -> Result<(), String> {
+        if !(0.0..=1.0).contains(&self.gamma) || !(0.0..=1.0).contains(&self.tau) {
+            return Err("`pvp.gamma / pvp.tau`: must lie in [0, 1]".into());
+        }
+        Ok(())
     }
 }
 
@@ -198,13 +208,13 @@ fn td_target(gamma: f32, terminated: bool, next_max: f32, clip: bool) -> f32 {
 }
 
 impl Method for Pvp {
-    fn name(&self) -> &'static str {
-        "pvp"
+    fn kind(&self) -> MethodKind {
+        MethodKind::Pvp
     }
 
     /// Alg. 1: the human observes (s, a_r) and takes over when f(a_r, a_h) = 1; every step is
     /// expert-involved.
-    fn gate(&mut self, l: &Learner, _s: &[f32], a_r: &[f32], a_h: &[f32], _: bool) -> Control {
+    fn gate(&mut self, l: &Learner, _s: &[f32], a_r: &[f32], a_h: &[f32]) -> Control {
         Control { expert_acts: action_differs(a_r, a_h, self.expert_eps, l.spaces.discrete()), expert_involved: true }
     }
 
@@ -345,7 +355,7 @@ mod tests {
         let l = learner();
         let mut pvp = Pvp::new(PvpConfig::default(), 0.1, QNet::new(&l.spaces, 1e-3, 4));
         let s = &l.human.obs[..147];
-        assert_eq!(pvp.gate(&l, s, &[1.0], &[2.0], false), Control { expert_acts: true, expert_involved: true });
-        assert_eq!(pvp.gate(&l, s, &[2.0], &[2.0], true), Control { expert_acts: false, expert_involved: true });
+        assert_eq!(pvp.gate(&l, s, &[1.0], &[2.0]), Control { expert_acts: true, expert_involved: true });
+        assert_eq!(pvp.gate(&l, s, &[2.0], &[2.0]), Control { expert_acts: false, expert_involved: true });
     }
 }

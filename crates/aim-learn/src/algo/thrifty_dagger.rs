@@ -48,15 +48,11 @@
 //! current networks (the networks train every step here; Hoque's retrained per round and used
 //! the values recorded while acting). Time-limit ends bootstrap (they are not terminal).
 
-use std::path::Path;
-
-use super::ensemble_dagger::mean_discrepancy;
-use super::{GateValues, Learner, Losses, Method};
-use crate::agent::{Policy, QLabel, QNet, Spaces};
+use super::{decode_state, encode_state, Learner, Losses, Method, MethodKind, StateError};
+use crate::agent::{QLabel, QNet, Spaces};
 use crate::buffer::{sample_indices, Batch};
 use crate::ensemble::{Ensemble, EnsembleState};
-use crate::gate::{action_differs, quantile, Control};
-use crate::nets::NetError;
+use crate::gate::{action_differs, quantile, Control, Phase, RobotGate, WarmUp};
 
 /// Thrifty-DAgger's options; defaults from the AIM paper's appendix tables.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -147,20 +143,24 @@ pub struct Thresholds {
     pub eps_r: f64,
 }
 
-/// Where the method is.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
-enum Phase {
-    WarmUp { steps: u64 },
-    /// `takeover`: the expert keeps control; `since_update`: steps since the thresholds.
-    RobotGated { takeover: bool, since_update: u64 },
-}
-
 /// Why the expert took over (for the counts in the state).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 struct Switches {
     novelty: u64,
     risk: u64,
     back: u64,
+}
+
+/// What Thrifty-DAgger resumes from besides its networks.
+#[derive(serde::Serialize, serde::Deserialize)]
+struct ThriftyDaggerState {
+    phase: Phase,
+    since_update: u64,
+    thresholds: Thresholds,
+    switches: Switches,
+    success_human: Vec<u32>,
+    success_novice: Vec<u32>,
+    ensemble: EnsembleState,
 }
 
 pub struct ThriftyDagger {
@@ -170,7 +170,10 @@ pub struct ThriftyDagger {
     pub q2: QNet,
     pub q1_target: QNet,
     pub q2_target: QNet,
-    phase: Phase,
+    /// Who is in control: the BC warm-up, then the takeovers.
+    gate: RobotGate,
+    /// Steps since the thresholds were last computed (after the warm-up).
+    since_update: u64,
     th: Thresholds,
     switches: Switches,
     /// Rows of B_h and of B_r whose step succeeded (r = 1), ascending.
@@ -185,6 +188,7 @@ impl ThriftyDagger {
         let q1 = QNet::new(spaces, lr, aim_envs::rng::splitmix64(seed ^ 0x51));
         let q2 = QNet::new(spaces, lr, aim_envs::rng::splitmix64(seed ^ 0x52));
         let (q1_target, q2_target) = (q1.clone(), q2.clone());
+        let gate = RobotGate::new(WarmUp::ExpertDrives { steps: cfg.warmup_steps.unwrap_or(0) });
         Self {
             cfg,
             ensemble,
@@ -192,7 +196,8 @@ impl ThriftyDagger {
             q2,
             q1_target,
             q2_target,
-            phase: Phase::WarmUp { steps: 0 },
+            gate,
+            since_update: 0,
             th: Thresholds::default(),
             switches: Switches::default(),
             success_human: Vec::new(),
@@ -296,41 +301,49 @@ fn risk_target(gamma: f32, success: bool, terminated: bool, next_min: f32) -> f3
 }
 
 impl Method for ThriftyDagger {
-    fn name(&self) -> &'static str {
-        "thrifty-dagger"
+    fn ensemble(&self) -> Option<&Ensemble> {
+        Some(&self.ensemble)
     }
 
-    fn act(&self, s: &[f32]) -> Option<Vec<f32>> {
-        Some(self.ensemble.act(s))
+    fn ensemble_mut(&mut self) -> Option<&mut Ensemble> {
+        Some(&mut self.ensemble)
     }
 
-    fn gate(&mut self, l: &Learner, s: &[f32], a_r: &[f32], a_h: &[f32], expert_in_control: bool) -> Control {
-        let Phase::RobotGated { takeover, since_update } = self.phase else {
+    fn kind(&self) -> MethodKind {
+        MethodKind::ThriftyDagger
+    }
+
+    fn gate(&mut self, l: &Learner, s: &[f32], a_r: &[f32], a_h: &[f32]) -> Control {
+        if self.gate.in_warm_up() {
             // The BC warm-up: the expert drives.
-            return Control { expert_acts: true, expert_involved: true };
-        };
-        let safety = if self.cfg.risk { self.safety(s, a_r)[0] as f64 } else { 1.0 };
-        let mut expert_acts = takeover && expert_in_control;
-        if !expert_acts {
-            // Switch to human: novel (ensemble variance above beta_H), or else risky.
-            if self.ensemble.variance(s)[0] as f64 > self.th.beta_h {
-                self.switches.novelty += 1;
-                expert_acts = true;
-            } else if self.cfg.risk && safety < self.th.eps_h {
-                self.switches.risk += 1;
-                expert_acts = true;
+            return self.gate.control(a_r, a_h, l.spaces.discrete(), || true, || false);
+        }
+        let risk = self.cfg.risk;
+        let safety = if risk { self.safety(s, a_r)[0] as f64 } else { 1.0 };
+        let (ensemble, th, switches) = (&self.ensemble, self.th, &mut self.switches);
+        let discrete = l.spaces.discrete();
+        // Switch to human: novel (ensemble variance above beta_H), or else risky.
+        let to_human = || {
+            if ensemble.variance(s)[0] as f64 > th.beta_h {
+                switches.novelty += 1;
+                true
+            } else if risk && safety < th.eps_h {
+                switches.risk += 1;
+                true
+            } else {
+                false
             }
-        }
-        let mut still = false;
-        if expert_acts {
-            // Back to robot after this (expert) step once the actions agree and a_r is safe.
-            let agree = !action_differs(a_r, a_h, self.th.beta_r as f32, l.spaces.discrete());
-            let back = agree && (!self.cfg.risk || safety > self.th.eps_r);
-            self.switches.back += back as u64;
-            still = !back;
-        }
-        self.phase = Phase::RobotGated { takeover: still, since_update };
-        Control { expert_acts, expert_involved: expert_acts }
+        };
+        // Back to robot after this (expert) step once the actions agree and a_r is safe.
+        let mut backs = 0;
+        let to_agent = || {
+            let back = !action_differs(a_r, a_h, th.beta_r as f32, discrete) && (!risk || safety > th.eps_r);
+            backs += back as u64;
+            back
+        };
+        let c = self.gate.control(a_r, a_h, discrete, to_human, to_agent);
+        self.switches.back += backs;
+        c
     }
 
     /// r = 1 on the step that succeeds: the last row of the buffer it was stored in.
@@ -355,67 +368,64 @@ impl Method for ThriftyDagger {
         } else {
             None
         };
-        match &mut self.phase {
-            Phase::WarmUp { steps } => {
-                *steps += 1;
-                if *steps >= self.cfg.warmup_steps.unwrap_or(0) {
-                    self.th.beta_r = mean_discrepancy(&self.ensemble, l);
-                    self.update_thresholds(l, true);
-                    self.phase = Phase::RobotGated { takeover: false, since_update: 0 };
-                }
+        if self.gate.in_warm_up() {
+            if self.gate.after_step().is_some() {
+                // The end of the warm-up: beta_R (AIM Eq. 8) with the ensemble's a_r.
+                self.th.beta_r = l.mean_discrepancy(|obs| self.ensemble.act_batch(obs));
+                self.update_thresholds(l, true);
+                self.since_update = 0;
             }
-            Phase::RobotGated { since_update, .. } => {
-                *since_update += 1;
-                if *since_update >= self.cfg.update_every && l.novice.len() as u64 >= self.cfg.update_every {
-                    *since_update = 0;
-                    self.update_thresholds(l, false);
-                }
+        } else {
+            self.since_update += 1;
+            if self.since_update >= self.cfg.update_every && l.novice.len() as u64 >= self.cfg.update_every {
+                self.since_update = 0;
+                self.update_thresholds(l, false);
             }
         }
         Losses { policy, proxy_q }
     }
 
     fn after_episode(&mut self, _l: &mut Learner) -> Losses {
-        if let Phase::RobotGated { takeover, .. } = &mut self.phase {
-            *takeover = false;
-        }
+        self.gate.after_episode();
         Losses::default()
     }
 
     fn in_warm_up(&self) -> bool {
-        matches!(self.phase, Phase::WarmUp { .. })
+        self.gate.in_warm_up()
     }
 
-    /// beta: beta_H (novelty threshold); eps: beta_R (switch-back discrepancy).
-    fn gate_values(&self) -> GateValues {
-        match self.phase {
-            Phase::WarmUp { .. } => GateValues::default(),
-            Phase::RobotGated { .. } => GateValues { beta: Some(self.th.beta_h), eps: Some(self.th.beta_r) },
-        }
+    /// The four thresholds: beta_H and eps_H (switch to human), beta_R and eps_R (back).
+    fn gate_values(&self) -> Vec<(&'static str, Option<f64>)> {
+        let g = |v: f64| (!self.gate.in_warm_up()).then_some(v);
+        vec![
+            ("thrifty_dagger.beta_h", g(self.th.beta_h)),
+            ("thrifty_dagger.eps_h", g(self.th.eps_h)),
+            ("thrifty_dagger.beta_r", g(self.th.beta_r)),
+            ("thrifty_dagger.eps_r", g(self.th.eps_r)),
+        ]
     }
 
-    fn state(&self) -> serde_json::Value {
-        serde_json::json!({
-            "phase": self.phase,
-            "thresholds": self.th,
-            "switches": self.switches,
-            "success_human": self.success_human,
-            "success_novice": self.success_novice,
-            "ensemble": self.ensemble.state(),
+    fn save_state(&self) -> String {
+        encode_state(&ThriftyDaggerState {
+            phase: self.gate.phase(),
+            since_update: self.since_update,
+            thresholds: self.th,
+            switches: self.switches,
+            success_human: self.success_human.clone(),
+            success_novice: self.success_novice.clone(),
+            ensemble: self.ensemble.state(),
         })
     }
 
-    fn restore(&mut self, state: &serde_json::Value) -> Result<(), String> {
-        fn get<T: serde::de::DeserializeOwned>(v: &serde_json::Value, k: &str) -> Result<T, String> {
-            serde_json::from_value(v[k].clone()).map_err(|e| format!("thrifty-dagger {k}: {e}"))
-        }
-        self.phase = get(state, "phase")?;
-        self.th = get(state, "thresholds")?;
-        self.switches = get(state, "switches")?;
-        self.success_human = get(state, "success_human")?;
-        self.success_novice = get(state, "success_novice")?;
-        let e: EnsembleState = get(state, "ensemble")?;
-        self.ensemble.restore(&e)
+    fn load_state(&mut self, json: &str) -> Result<(), StateError> {
+        let s: ThriftyDaggerState = decode_state(MethodKind::ThriftyDagger, json)?;
+        self.gate.restore(s.phase);
+        self.since_update = s.since_update;
+        self.th = s.thresholds;
+        self.switches = s.switches;
+        self.success_human = s.success_human;
+        self.success_novice = s.success_novice;
+        self.ensemble.restore(&s.ensemble).map_err(|why| StateError { method: "thrifty-dagger", source: serde::de::Error::custom(why) })
     }
 
     fn nets(&self) -> Vec<(&'static str, &QNet)> {
@@ -426,26 +436,12 @@ impl Method for ThriftyDagger {
         vec![("risk_q1", &mut self.q1), ("risk_q2", &mut self.q2), ("risk_q1_target", &mut self.q1_target), ("risk_q2_target", &mut self.q2_target)]
     }
 
-    fn policies(&self) -> Vec<(String, &Policy)> {
-        self.ensemble.named()
-    }
-
-    fn policies_mut(&mut self) -> Vec<(String, &mut Policy)> {
-        self.ensemble.named_mut()
-    }
-
-    fn save_checkpoint(&self, _policy: &Policy, path: &Path) -> Result<(), NetError> {
-        self.ensemble.save(path)
-    }
-
-    fn load_checkpoint(&mut self, _policy: &mut Policy, path: &Path) -> Result<(), NetError> {
-        self.ensemble.load(path)
-    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::agent::Policy;
     use crate::buffer::{Buffer, Transition};
     use crate::train::TrainConfig;
     use aim_envs::rng::Pcg64;
@@ -535,11 +531,11 @@ mod tests {
     fn thresholds_are_quantiles_and_both_gates_switch() {
         let mut l = learner();
         let mut m = method();
-        m.phase = Phase::WarmUp { steps: 199 };
+        m.gate.restore(Phase::WarmUp { trajectories: 0, steps: 199 });
         m.after_step(&mut l, Control { expert_acts: true, expert_involved: true });
-        assert!(matches!(m.phase, Phase::RobotGated { takeover: false, .. }));
+        assert_eq!(m.gate.phase(), Phase::RobotGated { takeover: false });
         let th = m.thresholds();
-        assert_eq!(th.beta_r, mean_discrepancy(&m.ensemble, &l));
+        assert_eq!(th.beta_r, l.mean_discrepancy(|o| m.ensemble.act_batch(o)));
         let (a, nov) = m.ensemble.act_and_variance(&l.human.obs);
         let saf = m.safety(&l.human.obs, &a);
         assert_eq!(th.beta_h, quantile(&nov, 0.95).unwrap() as f64);
@@ -554,25 +550,25 @@ mod tests {
         let expert = Control { expert_acts: true, expert_involved: true };
         // Neither novel nor risky: the robot drives, unwatched.
         m.th = Thresholds { beta_h: nov * 2.0, eps_h: saf - 0.1, beta_r: 0.01, eps_r: saf - 0.1 };
-        assert_eq!(m.gate(&l, &s, &a_r, &far, false), robot);
+        assert_eq!(m.gate(&l, &s, &a_r, &far), robot);
         // Novel: the expert takes over...
         m.th.beta_h = nov * 0.5;
-        assert_eq!(m.gate(&l, &s, &a_r, &far, false), expert);
+        assert_eq!(m.gate(&l, &s, &a_r, &far), expert);
         assert_eq!(m.switches.novelty, 1);
         // ...and keeps control while the actions differ;
         m.th.beta_h = nov * 2.0;
-        assert_eq!(m.gate(&l, &s, &a_r, &far, true), expert);
+        assert_eq!(m.gate(&l, &s, &a_r, &far), expert);
         // agreement with a safe a_r hands back after this expert step,
-        assert_eq!(m.gate(&l, &s, &a_r, &a_r, true), expert);
-        assert_eq!(m.gate(&l, &s, &a_r, &far, true), robot);
+        assert_eq!(m.gate(&l, &s, &a_r, &a_r), expert);
+        assert_eq!(m.gate(&l, &s, &a_r, &far), robot);
         // but not while a_r is unsafe (safety <= eps_R).
         m.th.eps_r = saf + 0.1;
-        m.phase = Phase::RobotGated { takeover: true, since_update: 0 };
-        assert_eq!(m.gate(&l, &s, &a_r, &a_r, true), expert);
+        m.gate.restore(Phase::RobotGated { takeover: true });
+        assert_eq!(m.gate(&l, &s, &a_r, &a_r), expert);
         // Risky (safety below eps_H), though not novel: the expert takes over.
         m.th = Thresholds { beta_h: nov * 2.0, eps_h: saf + 0.1, beta_r: 0.01, eps_r: 0.0 };
-        m.phase = Phase::RobotGated { takeover: false, since_update: 0 };
-        assert_eq!(m.gate(&l, &s, &a_r, &far, false), expert);
+        m.gate.restore(Phase::RobotGated { takeover: false });
+        assert_eq!(m.gate(&l, &s, &a_r, &far), expert);
         assert_eq!(m.switches.risk, 1);
     }
 
@@ -580,7 +576,8 @@ mod tests {
     fn thresholds_follow_b_r_every_update_every_steps() {
         let mut l = learner();
         let mut m = method();
-        m.phase = Phase::RobotGated { takeover: false, since_update: 23 };
+        m.gate.restore(Phase::RobotGated { takeover: false });
+        m.since_update = 23;
         let before = m.thresholds();
         m.after_step(&mut l, Control { expert_acts: false, expert_involved: false });
         assert_eq!(m.thresholds(), before, "24 steps: not yet");
@@ -588,14 +585,14 @@ mod tests {
         let (a, nov) = m.ensemble.act_and_variance(&l.novice.obs);
         assert_eq!(m.thresholds().beta_h, quantile(&nov, 0.95).unwrap() as f64);
         assert_eq!(m.thresholds().eps_r, quantile(&m.safety(&l.novice.obs, &a), 0.5).unwrap() as f64);
-        assert!(matches!(m.phase, Phase::RobotGated { since_update: 0, .. }));
+        assert_eq!(m.since_update, 0);
     }
 
     #[test]
     fn the_ensemble_trains_after_expert_steps_and_the_critics_after_every_step() {
         let mut l = learner();
         let mut m = method();
-        m.phase = Phase::RobotGated { takeover: false, since_update: 0 };
+        m.gate.restore(Phase::RobotGated { takeover: false });
         let agent = Control { expert_acts: false, expert_involved: false };
         let losses = m.after_step(&mut l, agent);
         assert!(losses.policy.is_none() && losses.proxy_q.is_some(), "{losses:?}");
@@ -606,14 +603,8 @@ mod tests {
     }
 
     fn tiny(seed: u64) -> TrainConfig {
-        let mut c = TrainConfig::new("MiniGrid-MultiRoom-N2-S4-v0", "thrifty-dagger");
-        c.seed = seed;
-        c.budget = 150;
-        c.eval_every = 50;
-        c.eval_episodes = 2;
-        c.batch_size = Some(16);
-        c.grad_steps = Some(2);
-        c.max_total_steps = Some(400);
+        let mut c = crate::train::test_support::tiny(MethodKind::ThriftyDagger, seed);
+        (c.budget, c.eval_every, c.eval_episodes, c.max_total_steps) = (150, 50, 2, Some(400));
         c.thrifty_dagger.warmup_steps = Some(40);
         c
     }

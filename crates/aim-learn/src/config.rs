@@ -1,0 +1,373 @@
+//! A training run's configuration: [`TrainConfig`] as read (a TOML file, flags), and
+//! [`Resolved`], with every default filled in and every value checked, which is what the loop
+//! reads. `config.toml` in a run directory is the resolved configuration written back as a
+//! [`TrainConfig`] with nothing left unset, so reading it resolves to the same run.
+//!
+//! ```toml
+//! method = "aim"
+//! seed = 0
+//! budget = 2000
+//!
+//! [env]
+//! id = "MiniGrid-MultiRoom-N6-S6-v0"
+//! actions = "paper"
+//!
+//! [aim]
+//! delta = 0.05
+//! ```
+
+use aim_envs::metadrive::env::Split;
+use aim_envs::registry::{ActionSet, EnvSpec, MakeOptions};
+
+use crate::agent::Spaces;
+use crate::algo::aim::AimConfig;
+use crate::algo::ensemble_dagger::EnsembleDaggerConfig;
+use crate::algo::pvp::PvpConfig;
+use crate::algo::thrifty_dagger::ThriftyDaggerConfig;
+use crate::algo::{MethodKind, MethodOptions};
+use crate::error::TrainError;
+
+/// Seeds of training episodes start here (times seed + 1); evaluation seeds lie below.
+pub const TRAIN_SEED_STRIDE: u64 = 1_000_000;
+
+/// A training run's configuration as read. Every field has a default but `method` and
+/// `env.id`; [`TrainConfig::resolve`] fills them in.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrainConfig {
+    pub method: MethodKind,
+    /// Seed of the run: networks, minibatches, training episodes, the expert's draws.
+    #[serde(default)]
+    pub seed: u64,
+    /// Expert-involved steps the run may use (paper: 2,000).
+    #[serde(default = "default_budget")]
+    pub budget: u64,
+    /// Adam learning rate of every network (paper: 1e-4).
+    #[serde(default = "default_lr")]
+    pub lr: f64,
+    /// Minibatch size (paper: 200 MiniGrid, 1024 MetaDrive).
+    #[serde(default)]
+    pub batch_size: Option<usize>,
+    /// Gradient steps per iteration (paper: 32 MiniGrid, 1 MetaDrive).
+    #[serde(default)]
+    pub grad_steps: Option<usize>,
+    /// Evaluate every this many expert-involved steps.
+    #[serde(default = "default_eval_every")]
+    pub eval_every: u64,
+    /// Episodes of each evaluation (paper: 50).
+    #[serde(default = "default_eval_episodes")]
+    pub eval_episodes: u64,
+    /// First seed of the held-out evaluation episodes.
+    #[serde(default)]
+    pub eval_seed_start: u64,
+    /// The run also ends after this many environment steps (default 5 x budget). The paper caps
+    /// the expert-involved steps at 2,000, yet its robot-gated runs stop well before spending
+    /// them (MiniGrid AIM: 0.4K expert data, 4.4K total steps): a total-step horizon is implied.
+    #[serde(default)]
+    pub max_total_steps: Option<u64>,
+    /// The simulated human's eps in f(a_r, a_h) for continuous actions (discrete: unused).
+    #[serde(default = "default_expert_eps")]
+    pub expert_eps: f64,
+    /// The simulated human (`bfs` on MiniGrid; `planner`, `ppo` or `ppo-sampled` on MetaDrive);
+    /// default: the environment's own ([`EnvSpec::default_expert`]).
+    #[serde(default)]
+    pub expert: Option<String>,
+    /// The environment: its id and options.
+    pub env: EnvConfig,
+    /// AIM's options (also those of its ablations `aim-no-td` and `aim-reward`).
+    #[serde(default)]
+    pub aim: AimConfig,
+    /// Ensemble-DAgger's options.
+    #[serde(default)]
+    pub ensemble_dagger: EnsembleDaggerConfig,
+    /// Thrifty-DAgger's options.
+    #[serde(default)]
+    pub thrifty_dagger: ThriftyDaggerConfig,
+    /// PVP's options.
+    #[serde(default)]
+    pub pvp: PvpConfig,
+}
+
+/// The `[env]` table: the options of [`MakeOptions`], unset ones taking the defaults of the
+/// AIM experiments ([`EnvSpec::train_options`], [`EnvSpec::eval_options`]).
+#[derive(Debug, Clone, PartialEq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EnvConfig {
+    /// Environment id (`MiniGrid-MultiRoom-N6-S6-v0`, see `aim envs`).
+    pub id: String,
+    /// MiniGrid action set: `paper` (left, right, forward, toggle; the default) or `full`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub actions: Option<ActionSet>,
+    /// MiniGrid: observations stacked (1: none; the authors' MiniGrid code used 4).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub frame_stack: Option<usize>,
+    /// MetaDrive: the scenarios trained on (default `train`, seeds 100-149).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub split: Option<Split>,
+    /// MetaDrive: the scenarios evaluated on (default `test`, seeds 1000-1049: evaluation
+    /// episode k runs test map 1000 + k).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub eval_split: Option<Split>,
+    /// MetaDrive: a scenario file in the fixture format (MetaDrive's exact scenarios).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub scenarios: Option<String>,
+    /// MetaDrive: scenario seeds `[first, last]` instead of the split's (train and evaluation).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub scenario_seeds: Option<(u64, u64)>,
+    /// MetaDrive: traffic density (default 0.05, the recorded scenarios').
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub traffic_density: Option<f64>,
+    /// MetaDrive: observe 275 floats (with the 4 nearest vehicles) instead of 259.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub with_others: Option<bool>,
+}
+
+fn default_budget() -> u64 {
+    2000
+}
+fn default_lr() -> f64 {
+    1e-4
+}
+fn default_eval_every() -> u64 {
+    100
+}
+fn default_eval_episodes() -> u64 {
+    50
+}
+fn default_expert_eps() -> f64 {
+    0.1
+}
+
+fn bad(key: &str, why: impl std::fmt::Display) -> TrainError {
+    TrainError::Config(format!("`{key}`: {why}"))
+}
+
+impl EnvConfig {
+    /// The `[env]` table of `id` with nothing set.
+    pub fn new(id: &str) -> Self {
+        Self { id: id.to_string(), ..Self::default() }
+    }
+
+    /// Fills the unset options from the spec's defaults and checks them; returns the table as
+    /// resolved with the options of the training and evaluation environments.
+    fn resolve(&self) -> Result<(&'static EnvSpec, EnvConfig, MakeOptions, MakeOptions), TrainError> {
+        let spec = aim_envs::registry::spec(&self.id)?;
+        let mut t = self.clone();
+        if spec.is_metadrive() {
+            if t.actions.is_some() {
+                return Err(bad("env.actions", "the action set is a MiniGrid option"));
+            }
+            if t.frame_stack.is_some_and(|k| k != 1) {
+                return Err(bad("env.frame_stack", "frame stacking is a MiniGrid option"));
+            }
+            t.frame_stack = None;
+        } else {
+            let metadrive_only = [
+                ("env.split", t.split.is_some() || t.eval_split.is_some()),
+                ("env.scenarios", t.scenarios.is_some()),
+                ("env.scenario_seeds", t.scenario_seeds.is_some()),
+                ("env.traffic_density", t.traffic_density.is_some()),
+                ("env.with_others", t.with_others.is_some()),
+            ];
+            if let Some((key, _)) = metadrive_only.iter().find(|(_, set)| *set) {
+                return Err(bad(key, format!("a MetaDrive option; `{}` has none", self.id)));
+            }
+            let train = spec.train_options();
+            t.actions.get_or_insert(train.actions);
+            t.frame_stack.get_or_insert(train.frame_stack);
+            if t.frame_stack == Some(0) {
+                return Err(bad("env.frame_stack", "must be at least 1"));
+            }
+        }
+        if spec.has_splits() {
+            t.split.get_or_insert(spec.train_options().split.unwrap_or(Split::Train));
+            t.eval_split.get_or_insert(spec.eval_options().split.unwrap_or(Split::Test));
+        } else if t.split.is_some() || t.eval_split.is_some() {
+            return Err(bad("env.split", format!("`{}` has no scenario splits", self.id)));
+        }
+        let options = |split: Option<Split>| MakeOptions {
+            actions: t.actions.unwrap_or(ActionSet::Full),
+            frame_stack: t.frame_stack.unwrap_or(1),
+            split,
+            scenarios: t.scenarios.clone(),
+            with_others: t.with_others.unwrap_or(false),
+            scenario_seeds: t.scenario_seeds,
+            traffic_density: t.traffic_density,
+        };
+        let (train, eval) = (options(t.split), options(t.eval_split));
+        Ok((spec, t, train, eval))
+    }
+}
+
+impl TrainConfig {
+    /// A configuration with every default for the environment `env` and `method`.
+    pub fn new(env: &str, method: MethodKind) -> Self {
+        toml::from_str(&format!("method = {:?}\n[env]\nid = {env:?}\n", method.name())).expect("defaults parse")
+    }
+
+    /// Fills every default (the paper's hyperparameters for the environment) and checks every
+    /// value: the whole configuration, then each method's table, then the method's own rules.
+    pub fn resolve(&self) -> Result<Resolved, TrainError> {
+        let (spec, env_table, train_env, eval_env) = self.env.resolve()?;
+        let probe = aim_envs::make_with(spec.id, &train_env)?;
+        let spaces = Spaces::new(&probe.observation_space(), &probe.action_space())?;
+        let grid = spaces.grid_channels.is_some();
+        let mut c = self.clone();
+        c.env = env_table;
+        let batch_size = *c.batch_size.get_or_insert(if grid { 200 } else { 1024 });
+        let grad_steps = *c.grad_steps.get_or_insert(if grid { 32 } else { 1 });
+        let max_total_steps = *c.max_total_steps.get_or_insert(c.budget.saturating_mul(5));
+        let expert = c.expert.get_or_insert_with(|| spec.default_expert().to_string()).clone();
+        if c.budget == 0 {
+            return Err(bad("budget", "must be at least 1 expert-involved step"));
+        }
+        if c.eval_every == 0 {
+            return Err(bad("eval_every", "must be at least 1"));
+        }
+        if c.eval_episodes == 0 {
+            return Err(bad("eval_episodes", "must be at least 1"));
+        }
+        if c.seed >= TRAIN_SEED_STRIDE {
+            return Err(bad("seed", format!("{} is too large: seeds must be below {TRAIN_SEED_STRIDE}", c.seed)));
+        }
+        if c.eval_seed_start.saturating_add(c.eval_episodes) > TRAIN_SEED_STRIDE {
+            return Err(bad("eval_seed_start", format!("evaluation seeds must stay below {TRAIN_SEED_STRIDE}, disjoint from training seeds")));
+        }
+        if !(c.lr > 0.0 && c.lr.is_finite()) {
+            return Err(bad("lr", format!("must be a positive number, got {}", c.lr)));
+        }
+        if batch_size == 0 {
+            return Err(bad("batch_size", "must be at least 1"));
+        }
+        if grad_steps == 0 {
+            return Err(bad("grad_steps", "must be at least 1"));
+        }
+        if !spec.experts.contains(&expert.as_str()) {
+            return Err(bad("expert", format!("unknown expert `{expert}` for `{}`: expected one of {}", spec.id, spec.experts.join(", "))));
+        }
+        let mut methods = MethodOptions {
+            lr: c.lr as f32,
+            expert_eps: c.expert_eps as f32,
+            aim: c.aim.clone(),
+            ensemble_dagger: c.ensemble_dagger.clone(),
+            thrifty_dagger: c.thrifty_dagger.clone(),
+            pvp: c.pvp.clone(),
+        };
+        methods.resolve(grid).map_err(TrainError::Config)?;
+        c.method.resolve(&mut methods, &spaces).map_err(TrainError::Config)?;
+        (c.aim, c.ensemble_dagger, c.thrifty_dagger, c.pvp) = (methods.aim.clone(), methods.ensemble_dagger.clone(), methods.thrifty_dagger.clone(), methods.pvp.clone());
+        Ok(Resolved {
+            method: c.method,
+            spec,
+            spaces,
+            train_env,
+            eval_env,
+            seed: c.seed,
+            budget: c.budget,
+            batch_size,
+            grad_steps,
+            eval_every: c.eval_every,
+            eval_episodes: c.eval_episodes,
+            eval_seed_start: c.eval_seed_start,
+            max_total_steps,
+            expert,
+            methods,
+            config: c,
+        })
+    }
+
+    pub fn to_toml(&self) -> String {
+        toml::to_string(self).expect("config serialises")
+    }
+}
+
+/// A configuration with every default filled in and every value checked.
+#[derive(Debug, Clone)]
+pub struct Resolved {
+    pub method: MethodKind,
+    pub spec: &'static EnvSpec,
+    /// The agent's view of the environment's spaces.
+    pub spaces: Spaces,
+    /// Options of the training environment and of the evaluation one.
+    pub train_env: MakeOptions,
+    pub eval_env: MakeOptions,
+    pub seed: u64,
+    pub budget: u64,
+    pub batch_size: usize,
+    pub grad_steps: usize,
+    pub eval_every: u64,
+    pub eval_episodes: u64,
+    pub eval_seed_start: u64,
+    pub max_total_steps: u64,
+    /// The simulated human's name.
+    pub expert: String,
+    /// What the method's builder reads.
+    pub methods: MethodOptions,
+    config: TrainConfig,
+}
+
+impl Resolved {
+    /// The environment id.
+    pub fn env_id(&self) -> &'static str {
+        self.spec.id
+    }
+
+    /// The configuration with nothing left unset, as `config.toml` holds it.
+    pub fn config(&self) -> &TrainConfig {
+        &self.config
+    }
+
+    /// The seed of training episode `episode`: `TRAIN_SEED_STRIDE * (seed + 1) + episode`.
+    pub fn train_seed(&self, episode: u64) -> u64 {
+        TRAIN_SEED_STRIDE * (self.seed + 1) + episode
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_resolved_config_reads_back_to_itself() {
+        for (env, method) in [("MiniGrid-MultiRoom-N2-S4-v0", MethodKind::AimNoTd), ("MetaDrive-Safe-v0", MethodKind::EnsembleDagger), ("MetaDrive-Toy-v0", MethodKind::Pvp)] {
+            let r = TrainConfig::new(env, method).resolve().unwrap();
+            let text = r.config().to_toml();
+            let back: TrainConfig = toml::from_str(&text).unwrap();
+            assert_eq!(&back, r.config(), "{text}");
+            assert_eq!(back.resolve().unwrap().config(), r.config());
+            assert!(r.config().batch_size.is_some() && r.config().grad_steps.is_some() && r.config().max_total_steps.is_some() && r.config().expert.is_some());
+        }
+    }
+
+    #[test]
+    fn the_env_table_takes_the_experiments_defaults() {
+        let r = TrainConfig::new("MiniGrid-MultiRoom-N6-S6-v0", MethodKind::Aim).resolve().unwrap();
+        assert_eq!((r.train_env.actions, r.spaces.n_actions, r.batch_size, r.grad_steps), (ActionSet::Paper, Some(4), 200, 32));
+        assert_eq!((r.expert.as_str(), r.max_total_steps), ("bfs", 10_000));
+        let r = TrainConfig::new("MetaDrive-Safe-v0", MethodKind::Aim).resolve().unwrap();
+        assert_eq!((r.train_env.split, r.eval_env.split, r.batch_size, r.grad_steps), (Some(Split::Train), Some(Split::Test), 1024, 1));
+        assert_eq!(r.expert, "planner");
+        let r = TrainConfig::new("MetaDrive-Toy-v0", MethodKind::Aim).resolve().unwrap();
+        assert_eq!((r.train_env.split, r.eval_env.split), (None, None));
+    }
+
+    #[test]
+    fn options_of_another_family_are_refused_by_name() {
+        let mut c = TrainConfig::new("MiniGrid-MultiRoom-N2-S4-v0", MethodKind::Bc);
+        c.env.split = Some(Split::Test);
+        assert!(c.resolve().unwrap_err().to_string().contains("`env.split`"));
+        let mut c = TrainConfig::new("MetaDrive-Safe-v0", MethodKind::Bc);
+        c.env.frame_stack = Some(4);
+        assert!(c.resolve().unwrap_err().to_string().contains("`env.frame_stack`"));
+        let mut c = TrainConfig::new("MetaDrive-Safe-v0", MethodKind::Bc);
+        c.env.actions = Some(ActionSet::Paper);
+        assert!(c.resolve().unwrap_err().to_string().contains("`env.actions`"));
+        let mut c = TrainConfig::new("MetaDrive-Toy-v0", MethodKind::Bc);
+        c.env.split = Some(Split::Test);
+        assert!(c.resolve().unwrap_err().to_string().contains("no scenario splits"));
+        let mut c = TrainConfig::new("MiniGrid-MultiRoom-N2-S4-v0", MethodKind::Bc);
+        c.expert = Some("ppo".into());
+        let e = c.resolve().unwrap_err().to_string();
+        assert!(e.contains("`expert`") && e.contains("bfs"), "{e}");
+    }
+}
