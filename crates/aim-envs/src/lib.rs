@@ -19,6 +19,7 @@
 use std::any::Any;
 
 pub mod error;
+pub mod image;
 pub mod metadrive;
 pub mod minigrid;
 pub mod registry;

@@ -19,6 +19,7 @@
 use serde_json::Value;
 
 use super::blocks::{Block, BlockType};
+use super::fixture_json::{json_lane_index, json_point};
 use super::geometry::{Obstacle, ObstacleId, Shape, Vec2, VehicleClass};
 use super::lane::Lane;
 use super::network::{LaneIndex, RoadId, RoadNetwork};
@@ -441,40 +442,11 @@ impl Accidents {
     }
 }
 
-/// `[x, y]` from JSON ([`super::map`]'s parser, without its error).
-pub(crate) fn json_point(v: Option<&Value>) -> Option<[f64; 2]> {
-    super::map::point(v).ok()
-}
-
-/// `[from, to, id]` from JSON.
-pub(crate) fn json_lane_index(v: Option<&Value>) -> Option<LaneIndex> {
-    super::map::lane_index(v).ok()
-}
-
-/// `[from, to]` from JSON.
-pub(crate) fn json_road(v: Option<&Value>) -> Option<RoadId> {
-    super::map::road_id(v).ok()
-}
-
-#[cfg(test)]
-impl Accidents {
-    /// Test access to the cone wedge.
-    pub(crate) fn prohibit_scene_for_test(
-        &mut self,
-        lane: &Lane,
-        index: &LaneIndex,
-        longitude: f64,
-        lateral_len: f64,
-        on_left: bool,
-    ) {
-        self.prohibit_scene(lane, index, longitude, lateral_len, on_left);
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::metadrive::lane::LineType;
+    use crate::metadrive::map::Map;
 
     #[test]
     fn wedge_has_twelve_cones_closing_the_right_lane() {
@@ -503,5 +475,37 @@ mod tests {
         assert!(matches!(Accidents::from_fixture_json(&bad), Err(AccidentError::UnknownClass { .. })));
         let bad: Value = serde_json::json!([{"cls": "TrafficCone", "heading": 0.0, "lane": ["a", "b", 0]}]);
         assert_eq!(Accidents::from_fixture_json(&bad), Err(AccidentError::Field { index: 0, field: "position" }));
+    }
+
+    #[test]
+    fn cone_wedge_layout_matches_upstream() {
+        // Seed 1000: the out-ramp's road 2, lane 0, wedge on the left: lateral offsets
+        // -1.75, -0.75, 0.25, 1.25 x 6, 0.25, -0.75, -1.75 every 2 m.
+        let path = format!(
+            "{}/../../fixtures/metadrive/safe_maps_seed1000-1049.json",
+            env!("CARGO_MANIFEST_DIR")
+        );
+        let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("read {path}: {e}"));
+        let file: Value = serde_json::from_str(&text).expect("fixture json");
+        let entry = &file["1000"];
+        let rec = Accidents::from_fixture_json(entry).expect("objects");
+        let cones: Vec<_> = rec
+            .objects
+            .iter()
+            .filter(|o| o.kind == StaticKind::Cone)
+            .collect();
+        assert_eq!(cones.len(), 12);
+        let map = Map::from_fixture_json(entry).expect("map");
+        let lane = map.network.lane(&cones[0].lane).expect("lane");
+        let mut acc = Accidents::none();
+        let s0 = lane.length() - ACCIDENT_AREA_LEN - 5.0;
+        acc.prohibit_scene(lane, &cones[0].lane, s0, 3.5, true);
+        for (a, b) in acc.objects.iter().zip(&cones) {
+            assert!(
+                (a.position[0] - b.position[0]).abs() < 1e-3
+                    && (a.position[1] - b.position[1]).abs() < 1e-3,
+                "{a:?} vs {b:?}"
+            );
+        }
     }
 }

@@ -26,7 +26,7 @@ use super::geometry::{Obstacle, ObstacleKind, OrientedBox, Vec2, VehicleClass};
 use super::lidar::{Detection, Lidar};
 use super::map::{Map, MapConfig, MapLayout};
 use super::navigation::{clip01, LaneTable, Navigation};
-use super::ppo_expert::{expert_observation, OtherVehicle};
+use super::observation::{expert_observation, OtherVehicle, ENV_OBS_DIM, EXPERT_OBS_DIM};
 use super::random_state::RandomState;
 use super::traffic::{push_apart, EgoView, Traffic, RECORDED_DENSITY};
 use super::vehicle::{Vehicle, VehicleParams};
@@ -34,9 +34,9 @@ use crate::rng::Pcg64;
 use crate::{Action, Dtype, Env, EnvError, Info, Metrics, Observation, Space, Step};
 
 /// Observation size of `LidarStateObservation` (19 state floats + 240 lidar).
-pub const OBS_DIM: usize = 259;
+pub const OBS_DIM: usize = ENV_OBS_DIM;
 /// Observation size with the 4 nearest vehicles (`num_others = 4`).
-pub const OBS_DIM_WITH_OTHERS: usize = 275;
+pub const OBS_DIM_WITH_OTHERS: usize = EXPERT_OBS_DIM;
 /// `(MAX_LANE_NUM + 1) * MAX_LANE_WIDTH` = 4 * 4.5 m, the normaliser of obs entries 0 and 1.
 pub const LATERAL_NORM: f64 = 18.0;
 /// `MAX_LANE_WIDTH` (m), the normaliser of obs entry 8.

@@ -14,6 +14,7 @@ use std::collections::BTreeMap;
 use serde_json::Value;
 
 use super::blocks::{Block, BlockType, Socket};
+use super::fixture_json::{arr, lane_index, line_pair, num, point, road_id, string, FormatError};
 use super::lane::{ExtensionDirection, Lane, LaneKind, LineColor, LineType};
 use super::network::{LaneIndex, RoadId, RoadNetwork, Route};
 use super::random_state::RandomState;
@@ -55,6 +56,12 @@ pub enum MapError {
     /// The generator could not place the blocks.
     #[error("map generation failed: {0}")]
     Generation(String),
+}
+
+impl From<FormatError> for MapError {
+    fn from(e: FormatError) -> MapError {
+        MapError::Format(e.0)
+    }
 }
 
 /// How the blocks after the first are chosen.
@@ -451,66 +458,6 @@ fn ego_spawn(
     })
 }
 
-fn arr<'a>(v: &'a Value, key: &str) -> Result<&'a Vec<Value>, MapError> {
-    v.get(key)
-        .and_then(Value::as_array)
-        .ok_or_else(|| MapError::Format(format!("missing array {key:?}")))
-}
-
-fn num(v: &Value, key: &str) -> Result<f64, MapError> {
-    v.get(key)
-        .and_then(Value::as_f64)
-        .ok_or_else(|| MapError::Format(format!("missing number {key:?}")))
-}
-
-fn string(v: &Value, key: &str) -> Result<String, MapError> {
-    v.get(key)
-        .and_then(Value::as_str)
-        .map(String::from)
-        .ok_or_else(|| MapError::Format(format!("missing string {key:?}")))
-}
-
-pub(crate) fn point(v: Option<&Value>) -> Result<[f64; 2], MapError> {
-    let a = v
-        .and_then(Value::as_array)
-        .ok_or_else(|| MapError::Format("missing point".into()))?;
-    match (
-        a.first().and_then(Value::as_f64),
-        a.get(1).and_then(Value::as_f64),
-    ) {
-        (Some(x), Some(y)) if a.len() == 2 => Ok([x, y]),
-        _ => Err(MapError::Format("point is not [x, y]".into())),
-    }
-}
-
-pub(crate) fn road_id(v: Option<&Value>) -> Result<RoadId, MapError> {
-    let a = v
-        .and_then(Value::as_array)
-        .ok_or_else(|| MapError::Format("missing road".into()))?;
-    match (
-        a.first().and_then(Value::as_str),
-        a.get(1).and_then(Value::as_str),
-    ) {
-        (Some(f), Some(t)) if a.len() == 2 => Ok(RoadId::new(f, t)),
-        _ => Err(MapError::Format("road is not [from, to]".into())),
-    }
-}
-
-pub(crate) fn lane_index(v: Option<&Value>) -> Result<LaneIndex, MapError> {
-    let a = v
-        .and_then(Value::as_array)
-        .filter(|a| a.len() == 3)
-        .ok_or_else(|| MapError::Format("missing lane index [from, to, i]".into()))?;
-    match (
-        a.first().and_then(Value::as_str),
-        a.get(1).and_then(Value::as_str),
-        a.get(2).and_then(Value::as_u64),
-    ) {
-        (Some(f), Some(t), Some(i)) => Ok(LaneIndex::new(f, t, i as usize)),
-        _ => Err(MapError::Format("lane index is not [from, to, i]".into())),
-    }
-}
-
 fn parse_block_specs(v: &Value) -> Result<Vec<BlockSpec>, MapError> {
     arr(v, "blocks")?
         .iter()
@@ -544,19 +491,6 @@ fn parse_block_specs(v: &Value) -> Result<Vec<BlockSpec>, MapError> {
             })
         })
         .collect()
-}
-
-fn line_pair<T>(v: Option<&Value>, parse: fn(&str) -> Option<T>) -> Result<[T; 2], MapError> {
-    let a = v
-        .and_then(Value::as_array)
-        .ok_or_else(|| MapError::Format("missing line pair".into()))?;
-    let get = |i: usize| {
-        a.get(i)
-            .and_then(Value::as_str)
-            .and_then(parse)
-            .ok_or_else(|| MapError::Format(format!("bad line entry {:?}", a.get(i))))
-    };
-    Ok([get(0)?, get(1)?])
 }
 
 fn parse_lane(l: &Value) -> Result<(LaneIndex, Lane), MapError> {

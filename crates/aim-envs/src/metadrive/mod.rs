@@ -7,22 +7,26 @@
 //! - [`network`]: the road network (roads between nodes, lanes per road) and route finding.
 //! - [`blocks`]: the block vocabulary (I, S, C, r, R, X, T, O) and their sockets.
 //! - [`map`]: procedural maps from a seed (MetaDrive's BIG algorithm) and maps loaded from JSON.
+//! - `fixture_json`: the readers of the fixture JSON that maps, accidents and traffic load from.
 //! - [`vehicle`]: vehicle dynamics at 0.1 s per step, calibrated to MetaDrive's Bullet behaviour.
 //! - [`geometry`] and [`lidar`]: footprints, overlaps, and the 240-ray lidar.
 //! - [`traffic`] and [`accidents`]: IDM traffic in Trigger mode, accident scenes.
 //! - [`navigation`]: localisation, checkpoints, route completion.
+//! - [`observation`]: the 259- and 275-float observation layouts (`LidarStateObservation`).
 //! - [`env`]: the environment (`MetaDrive-Safe-v0`, `MetaDrive-Toy-v0`).
 //! - [`ppo_expert`]: MetaDrive's own PPO expert (weights shipped with the crate).
 
 pub mod accidents;
 pub mod blocks;
 pub mod env;
+mod fixture_json;
 pub mod geometry;
 pub mod lane;
 pub mod lidar;
 pub mod map;
 pub mod navigation;
 pub mod network;
+pub mod observation;
 pub mod planner;
 pub mod ppo_expert;
 pub mod random_state;

@@ -27,7 +27,7 @@ use super::lane::{Lane, LaneKind, LineColor, LineType};
 use super::map::Map;
 use super::network::RoadId;
 
-pub use crate::minigrid::render::RgbImage;
+pub use crate::image::RgbImage;
 
 /// Metres of grass around the outermost lane edges (sidewalks included).
 pub const MARGIN: f64 = 10.0;
