@@ -19,6 +19,7 @@
 use std::any::Any;
 
 pub mod error;
+pub mod expert;
 pub mod image;
 pub mod metadrive;
 pub mod minigrid;
@@ -27,7 +28,8 @@ pub mod rng;
 pub mod wrappers;
 
 pub use error::EnvError;
-pub use registry::{make, make_with, MakeOptions};
+pub use expert::{make_expert, Expert, ExpertError};
+pub use registry::{make, make_with, spec, EnvSpec, MakeOptions};
 
 /// A space of observations or actions.
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]

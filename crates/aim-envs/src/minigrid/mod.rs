@@ -555,7 +555,7 @@ impl MiniGrid {
                 if front == Cell::Goal {
                     terminated = true;
                     success = true;
-                    reward = 1.0 - 0.9 * (self.step_count as f64 / self.max_steps as f64);
+                    reward = goal_reward(self.step_count, self.max_steps);
                 }
                 if front == Cell::Lava {
                     terminated = true;
@@ -682,10 +682,36 @@ pub fn pprint(env: &MiniGrid) -> String {
     out
 }
 
+/// The reward on reaching the goal, in minigrid's operation order (`MiniGridEnv._reward`):
+/// `1 - 0.9 * (step_count / max_steps)`. Written as `1 - 0.9 * step_count / max_steps` it
+/// differs in the last bit for some step counts (8 of 40: 0.82 vs 0.8200000000000001), and the
+/// recordings compare exactly.
+pub fn goal_reward(step_count: usize, max_steps: usize) -> f64 {
+    1.0 - 0.9 * (step_count as f64 / max_steps as f64)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::registry;
+
+    #[test]
+    fn the_goal_reward_follows_minigrids_operation_order() {
+        // Step counts where the two orders differ in the last bit; ours is minigrid's.
+        let mut differing = 0;
+        for max_steps in [40, 80, 100, 120] {
+            for k in 1..=max_steps {
+                let other = 1.0 - 0.9 * k as f64 / max_steps as f64;
+                let ours = goal_reward(k, max_steps);
+                assert_eq!(ours, 1.0 - 0.9 * (k as f64 / max_steps as f64));
+                differing += (ours != other) as usize;
+            }
+        }
+        assert!(differing > 0, "the orders never differ: the test would not catch a change");
+        // Python: 1 - 0.9 * (8 / 40) == 0.82, while 1 - 0.9 * 8 / 40 == 0.8200000000000001.
+        assert_eq!(goal_reward(8, 40), 0.82);
+        assert_eq!(goal_reward(16, 40), 0.6399999999999999);
+    }
 
     #[test]
     fn same_seed_same_episode() {
