@@ -12,6 +12,9 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
         Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
         _ => PathBuf::from("."),
     };
+    if dir.exists() && !dir.is_dir() {
+        anyhow::bail!("cannot write `{}`: `{}` is not a directory", path.display(), dir.display());
+    }
     if !dir.is_dir() {
         anyhow::bail!("cannot write `{}`: directory `{}` does not exist", path.display(), dir.display());
     }
@@ -31,6 +34,15 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
 
 /// Prints a serializable value as one line of JSON on stdout.
 pub fn print_json<T: serde::Serialize>(value: &T) -> anyhow::Result<()> {
-    println!("{}", serde_json::to_string(value)?);
-    Ok(())
+    print_text(&format!("{}\n", serde_json::to_string(value)?))
+}
+
+/// Prints text on stdout; a reader that closed the pipe early (`aim ... | head`) is not an
+/// error.
+pub fn print_text(text: &str) -> anyhow::Result<()> {
+    let mut out = std::io::stdout().lock();
+    match out.write_all(text.as_bytes()).and_then(|_| out.flush()) {
+        Err(e) if e.kind() != std::io::ErrorKind::BrokenPipe => Err(e).context("cannot write to stdout"),
+        _ => Ok(()),
+    }
 }

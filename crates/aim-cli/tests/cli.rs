@@ -35,13 +35,29 @@ fn check_fixtures_reports_bad_files_and_exits_nonzero() {
     std::fs::copy(&good, dir.path().join("good.jsonl")).unwrap();
 
     let o = aim(&["minigrid", "check-fixtures", dir.path().to_str().unwrap()]);
-    assert_eq!(o.status.code(), Some(1), "{}{}", stdout(&o), stderr(&o));
+    // A malformed file is bad input: exit 2 (a recording that only differs: exit 1, below).
+    assert_eq!(o.status.code(), Some(2), "{}{}", stdout(&o), stderr(&o));
     let out = stdout(&o);
     let lines: Vec<&str> = out.lines().collect();
     assert_eq!(lines.len(), 3, "{out}");
     assert!(lines[0].contains("broken.jsonl: line 3: malformed"), "{out}");
     assert!(lines[1].contains("differs.jsonl: seeded step 1: agent_dir: expected"), "{out}");
     assert_eq!(lines[2], "1 passed, 2 failed");
+    std::fs::remove_file(dir.path().join("broken.jsonl")).unwrap();
+    let o = aim(&["minigrid", "check-fixtures", dir.path().to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(1), "{}{}", stdout(&o), stderr(&o));
+}
+
+#[test]
+fn check_fixtures_refuses_a_truncated_recording() {
+    let dir = tempfile::tempdir().unwrap();
+    let text = std::fs::read_to_string(fixtures().join("MiniGrid-FourRooms-v0/expert/seed_0.jsonl")).unwrap();
+    // Cut at a line boundary: the reset line alone.
+    std::fs::write(dir.path().join("cut.jsonl"), format!("{}\n", text.lines().next().unwrap())).unwrap();
+    let o = aim(&["minigrid", "check-fixtures", dir.path().to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(2), "{}{}", stdout(&o), stderr(&o));
+    assert!(stdout(&o).contains("truncated: 0 step lines"), "{}", stdout(&o));
+    assert!(stdout(&o).contains("0 passed, 1 failed"), "{}", stdout(&o));
 }
 
 #[test]

@@ -27,6 +27,9 @@ use crate::algo::thrifty_dagger::ThriftyDaggerConfig;
 use crate::algo::{MethodKind, MethodOptions};
 use crate::error::TrainError;
 
+/// The largest learning rate accepted: Adam steps of that size already wreck a network.
+pub const MAX_LR: f64 = 1.0;
+
 /// Seeds of training episodes start here (times seed + 1); evaluation seeds lie below.
 pub const TRAIN_SEED_STRIDE: u64 = 1_000_000;
 
@@ -120,6 +123,10 @@ pub struct EnvConfig {
     /// MetaDrive: observe 275 floats (with the 4 nearest vehicles) instead of 259.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub with_others: Option<bool>,
+    /// MetaDrive: build the out-ramp along its road instead of upstream's buggy geometry
+    /// (default false, what the paper measured on; see the README).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ramp_fix: Option<bool>,
 }
 
 fn default_budget() -> u64 {
@@ -168,6 +175,7 @@ impl EnvConfig {
                 ("env.scenario_seeds", t.scenario_seeds.is_some()),
                 ("env.traffic_density", t.traffic_density.is_some()),
                 ("env.with_others", t.with_others.is_some()),
+                ("env.ramp_fix", t.ramp_fix.is_some()),
             ];
             if let Some((key, _)) = metadrive_only.iter().find(|(_, set)| *set) {
                 return Err(bad(key, format!("a MetaDrive option; `{}` has none", self.id)));
@@ -193,6 +201,7 @@ impl EnvConfig {
             with_others: t.with_others.unwrap_or(false),
             scenario_seeds: t.scenario_seeds,
             traffic_density: t.traffic_density,
+            ramp_fix: t.ramp_fix.unwrap_or(false),
         };
         let (train, eval) = (options(t.split), options(t.eval_split));
         Ok((spec, t, train, eval))
@@ -216,10 +225,20 @@ impl TrainConfig {
         c.env = env_table;
         let batch_size = *c.batch_size.get_or_insert(if grid { 200 } else { 1024 });
         let grad_steps = *c.grad_steps.get_or_insert(if grid { 32 } else { 1 });
-        let max_total_steps = *c.max_total_steps.get_or_insert(c.budget.saturating_mul(5));
+        // TOML integers are i64: larger counts cannot be written to config.toml.
+        let big = i64::MAX as u64;
+        for (key, v) in [("budget", Some(c.budget)), ("max_total_steps", c.max_total_steps), ("eval_every", Some(c.eval_every)), ("eval_episodes", Some(c.eval_episodes))] {
+            if v.is_some_and(|v| v > big) {
+                return Err(bad(key, format!("{} is too large: at most {big}", v.unwrap_or(0))));
+            }
+        }
+        let max_total_steps = *c.max_total_steps.get_or_insert(c.budget.saturating_mul(5).min(big));
         let expert = c.expert.get_or_insert_with(|| spec.default_expert().to_string()).clone();
         if c.budget == 0 {
             return Err(bad("budget", "must be at least 1 expert-involved step"));
+        }
+        if max_total_steps == 0 {
+            return Err(bad("max_total_steps", "must be at least 1 environment step"));
         }
         if c.eval_every == 0 {
             return Err(bad("eval_every", "must be at least 1"));
@@ -233,8 +252,8 @@ impl TrainConfig {
         if c.eval_seed_start.saturating_add(c.eval_episodes) > TRAIN_SEED_STRIDE {
             return Err(bad("eval_seed_start", format!("evaluation seeds must stay below {TRAIN_SEED_STRIDE}, disjoint from training seeds")));
         }
-        if !(c.lr > 0.0 && c.lr.is_finite()) {
-            return Err(bad("lr", format!("must be a positive number, got {}", c.lr)));
+        if !(c.lr > 0.0 && c.lr <= MAX_LR) {
+            return Err(bad("lr", format!("must lie in (0, {MAX_LR}] (Adam diverges above; the paper uses 1e-4), got {}", c.lr)));
         }
         if batch_size == 0 {
             return Err(bad("batch_size", "must be at least 1"));
@@ -256,6 +275,9 @@ impl TrainConfig {
         methods.resolve(grid).map_err(TrainError::Config)?;
         c.method.resolve(&mut methods, &spaces).map_err(TrainError::Config)?;
         (c.aim, c.ensemble_dagger, c.thrifty_dagger, c.pvp) = (methods.aim.clone(), methods.ensemble_dagger.clone(), methods.thrifty_dagger.clone(), methods.pvp.clone());
+        if let Err(e) = toml::to_string(&c) {
+            return Err(TrainError::Config(format!("a value cannot be written to config.toml ({e}); TOML integers are at most {big}")));
+        }
         Ok(Resolved {
             method: c.method,
             spec,
@@ -349,6 +371,27 @@ mod tests {
         assert_eq!(r.expert, "planner");
         let r = TrainConfig::new("MetaDrive-Toy-v0", MethodKind::Aim).resolve().unwrap();
         assert_eq!((r.train_env.split, r.eval_env.split), (None, None));
+    }
+
+    #[test]
+    fn values_that_cannot_train_or_be_written_are_refused_by_name() {
+        let refused = |f: &dyn Fn(&mut TrainConfig), needle: &str| {
+            let mut c = TrainConfig::new("MiniGrid-MultiRoom-N2-S4-v0", MethodKind::Aim);
+            f(&mut c);
+            let e = c.resolve().unwrap_err().to_string();
+            assert!(e.contains(needle), "{needle}: {e}");
+        };
+        refused(&|c| c.lr = 1e38, "`lr`: must lie in (0, 1]");
+        refused(&|c| c.lr = 1e6, "`lr`");
+        refused(&|c| c.lr = f64::NAN, "`lr`");
+        refused(&|c| c.budget = u64::MAX, "`budget`: 18446744073709551615 is too large");
+        refused(&|c| c.max_total_steps = Some(u64::MAX), "`max_total_steps`");
+        refused(&|c| c.max_total_steps = Some(0), "`max_total_steps`: must be at least 1");
+        refused(&|c| c.aim.warmup_steps = Some(u64::MAX), "cannot be written to config.toml");
+        // The default horizon of a huge budget stays writable.
+        let mut c = TrainConfig::new("MiniGrid-MultiRoom-N2-S4-v0", MethodKind::Aim);
+        c.budget = i64::MAX as u64;
+        assert_eq!(c.resolve().unwrap().max_total_steps, i64::MAX as u64);
     }
 
     #[test]

@@ -20,9 +20,14 @@ pub enum TrainError {
     State(#[from] crate::algo::StateError),
     #[error("{0}")]
     Run(String),
+    /// A loss or a weight became NaN or infinite: the run stopped; its last good checkpoint and
+    /// state are kept (and `failed.json` says what happened).
+    #[error("training diverged at environment step {step} ({expert_involved} expert-involved steps): {what} is {value}; the run stopped, keeping its last good checkpoint and state{hint}")]
+    Diverged { what: String, value: f64, step: u64, expert_involved: u64, hint: String },
     /// The progress callback asked to stop; the run can be resumed from its last saved state.
     #[error("interrupted; resume with --resume")]
     Interrupted,
-    #[error("{what} `{path}`: {source}")]
-    Io { what: &'static str, path: PathBuf, source: std::io::Error },
+    /// The OS error is part of the message (not a separate cause), so it is printed once.
+    #[error("{what} `{path}`: {error}")]
+    Io { what: &'static str, path: PathBuf, error: std::io::Error },
 }

@@ -73,7 +73,7 @@ impl RngState {
 /// Writes `bytes` to `path` through a temporary file in the same directory and a rename.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), TrainError> {
     let tmp = temp_path(path);
-    let io = |source| TrainError::Io { what: "cannot write", path: path.to_path_buf(), source };
+    let io = |source| TrainError::Io { what: "cannot write", path: path.to_path_buf(), error: source };
     std::fs::write(&tmp, bytes).map_err(|e| {
         let _ = std::fs::remove_file(&tmp);
         io(e)
@@ -93,13 +93,74 @@ pub fn write_atomic_with<E: Into<TrainError>>(path: &Path, write: impl FnOnce(&P
     }
     std::fs::rename(&tmp, path).map_err(|source| {
         let _ = std::fs::remove_file(&tmp);
-        TrainError::Io { what: "cannot write", path: path.to_path_buf(), source }
+        TrainError::Io { what: "cannot write", path: path.to_path_buf(), error: source }
     })
 }
 
 fn temp_path(path: &Path) -> std::path::PathBuf {
     let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-    path.with_file_name(format!(".{name}.tmp-{}", std::process::id()))
+    path.with_file_name(format!(".{name}{TEMP_MARK}{}", std::process::id()))
+}
+
+/// What marks the temporary files of [`write_atomic`] (`.NAME.tmp-PID`).
+const TEMP_MARK: &str = ".tmp-";
+
+/// Removes the temporary files that a killed or failed writer left in `dir` (not recursive).
+/// Call it only while holding the directory's [`DirLock`]: no one else writes there then.
+pub fn remove_stale_temp_files(dir: &Path) -> usize {
+    let Ok(entries) = std::fs::read_dir(dir) else { return 0 };
+    let mut removed = 0;
+    for e in entries.flatten() {
+        let name = e.file_name().to_string_lossy().into_owned();
+        if name.starts_with('.') && name.contains(TEMP_MARK) && e.file_type().is_ok_and(|t| t.is_file()) && std::fs::remove_file(e.path()).is_ok() {
+            removed += 1;
+        }
+    }
+    removed
+}
+
+/// The name of the lock file in a locked directory.
+pub const LOCK_FILE: &str = ".lock";
+
+/// An advisory lock on a run or sweep directory: the file `DIR/.lock`, locked exclusively
+/// (released by the system when the process ends, however it ends) and holding the owner's
+/// PID for the message a second writer gets. Removed when dropped.
+#[derive(Debug)]
+pub struct DirLock {
+    file: std::fs::File,
+    path: std::path::PathBuf,
+}
+
+impl DirLock {
+    /// Locks `dir` (which must exist) for `what` ("run", "sweep"), or says who holds it.
+    pub fn acquire(dir: &Path, what: &str) -> Result<DirLock, TrainError> {
+        use std::io::{Read, Seek, Write};
+        let path = dir.join(LOCK_FILE);
+        let io = |source| TrainError::Io { what: "cannot lock", path: path.clone(), error: source };
+        let mut file = std::fs::OpenOptions::new().read(true).write(true).create(true).truncate(false).open(&path).map_err(io)?;
+        match file.try_lock() {
+            Ok(()) => {}
+            Err(std::fs::TryLockError::WouldBlock) => {
+                let mut pid = String::new();
+                let _ = file.read_to_string(&mut pid);
+                let pid = pid.trim();
+                let who = if pid.is_empty() { "another aim process".to_string() } else { format!("aim process {pid}") };
+                return Err(TrainError::Run(format!("`{}` is in use: {who} is writing this {what}; wait for it to end (or stop it) first", dir.display())));
+            }
+            Err(std::fs::TryLockError::Error(e)) => return Err(io(e)),
+        }
+        file.set_len(0).map_err(io)?;
+        file.rewind().map_err(io)?;
+        writeln!(file, "{}", std::process::id()).map_err(io)?;
+        Ok(DirLock { file, path })
+    }
+}
+
+impl Drop for DirLock {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_file(&self.path);
+        let _ = self.file.unlock();
+    }
 }
 
 enum Data {
@@ -157,6 +218,42 @@ impl Tensors {
     }
 }
 
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_locked_directory_names_its_owner_and_frees_on_drop() {
+        let d = tempfile::tempdir().unwrap();
+        let lock = DirLock::acquire(d.path(), "run").unwrap();
+        let e = DirLock::acquire(d.path(), "run").unwrap_err().to_string();
+        assert!(e.contains("is in use") && e.contains(&std::process::id().to_string()), "{e}");
+        drop(lock);
+        assert!(!d.path().join(LOCK_FILE).exists());
+        DirLock::acquire(d.path(), "run").unwrap();
+    }
+
+    #[test]
+    fn failed_writes_leave_no_temporary_file_and_stale_ones_are_removed() {
+        let d = tempfile::tempdir().unwrap();
+        // A write into a missing directory fails and leaves nothing behind.
+        let e = write_atomic(&d.path().join("missing/x.json"), b"{}").unwrap_err().to_string();
+        assert!(e.contains("cannot write"), "{e}");
+        // A writer that fails midway: its temporary file is removed.
+        let r = write_atomic_with(&d.path().join("w.safetensors"), |tmp| {
+            std::fs::write(tmp, b"half").unwrap();
+            Err(TrainError::Run("disk full".into()))
+        });
+        assert!(r.is_err());
+        assert_eq!(std::fs::read_dir(d.path()).unwrap().count(), 0);
+        // A killed writer's file is swept away.
+        std::fs::write(d.path().join(".state.safetensors.tmp-99999"), b"x").unwrap();
+        std::fs::write(d.path().join("keep.txt"), b"x").unwrap();
+        assert_eq!(remove_stale_temp_files(d.path()), 1);
+        assert!(d.path().join("keep.txt").exists());
+    }
+}
+
 /// Saves `state` into `dir/state/state.safetensors`.
 pub fn save(state: &RunState, dir: &Path) -> Result<(), TrainError> {
     let mut t = Tensors(Vec::new());
@@ -170,7 +267,7 @@ pub fn save(state: &RunState, dir: &Path) -> Result<(), TrainError> {
     meta.insert("scalars".to_string(), serde_json::to_string(&state.scalars).expect("scalars serialise"));
     meta.insert("config".to_string(), state.config_toml.clone());
     let state_dir = dir.join("state");
-    std::fs::create_dir_all(&state_dir).map_err(|source| TrainError::Io { what: "cannot create", path: state_dir.clone(), source })?;
+    std::fs::create_dir_all(&state_dir).map_err(|source| TrainError::Io { what: "cannot create", path: state_dir.clone(), error: source })?;
     write_atomic(&state_dir.join("state.safetensors"), &t.serialize(meta))
 }
 
@@ -181,7 +278,7 @@ pub fn load(dir: &Path, net_names: &[String], obs_dim: usize, act_dim: usize) ->
     if !path.exists() {
         return Ok(None);
     }
-    let bytes = std::fs::read(&path).map_err(|source| TrainError::Io { what: "cannot read", path: path.clone(), source })?;
+    let bytes = std::fs::read(&path).map_err(|source| TrainError::Io { what: "cannot read", path: path.clone(), error: source })?;
     let bad = |why: String| TrainError::Run(format!("`{}` is not a valid run state: {why}", path.display()));
     let (_, header) = SafeTensors::read_metadata(&bytes).map_err(|e| bad(e.to_string()))?;
     let st = SafeTensors::deserialize(&bytes).map_err(|e| bad(e.to_string()))?;

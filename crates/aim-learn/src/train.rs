@@ -28,7 +28,7 @@ use aim_envs::rng::{splitmix64, Pcg64};
 use aim_envs::{Env, Expert};
 
 use crate::agent::{encode_obs, Policy};
-use crate::algo::{Learner, Method};
+use crate::algo::{Learner, Losses, Method};
 use crate::buffer::{Buffer, Transition};
 pub use crate::config::{Resolved, TrainConfig, TRAIN_SEED_STRIDE};
 pub use crate::error::TrainError;
@@ -37,6 +37,9 @@ use crate::gate::Accounting;
 pub use crate::metrics::{CheckpointFigures, MetricsRow, Summary};
 use crate::metrics::{quarters, write_metrics, LossMeans};
 use crate::state::{self, RunState, Scalars};
+
+/// Written into a run directory whose training diverged (what happened, as JSON).
+pub const FAILED_FILE: &str = "failed.json";
 
 /// What the loop reports as it goes.
 #[derive(Debug, Clone, Copy)]
@@ -144,6 +147,7 @@ impl Run {
                 self.method.observe_success(&self.learner, control, step.info.success);
                 self.control_log.push(control.expert_acts as u8 | (control.expert_involved as u8) << 1 | (warming as u8) << 2);
                 let l = self.method.after_step(&mut self.learner, control);
+                self.check_losses(dir, l)?;
                 self.losses.add(l);
                 let go_on = progress(&Progress {
                     expert_involved_steps: self.acc.expert_involved_steps,
@@ -162,8 +166,10 @@ impl Run {
             }
             self.acc.end_episode();
             let l = self.method.after_episode(&mut self.learner);
+            self.check_losses(dir, l)?;
             self.losses.add(l);
             if evaluated && !self.done() {
+                self.check_weights(dir)?;
                 state::save(&self.state(wall(self.wall_offset))?, dir)?;
             }
         }
@@ -172,13 +178,51 @@ impl Run {
             self.evaluate(dir, wall(self.wall_offset))?;
         }
         let summary = self.summary(wall(self.wall_offset));
+        self.check_weights(dir)?;
         state::save(&self.state(wall(self.wall_offset))?, dir)?;
         state::write_atomic(&dir.join("summary.json"), serde_json::to_string_pretty(&summary).expect("json").as_bytes())?;
         Ok(summary)
     }
 
+    /// The health check after every update: a non-finite loss stops the run.
+    fn check_losses(&self, dir: &Path, l: Losses) -> Result<(), TrainError> {
+        let named = [("the policy loss (`policy_loss`)".to_string(), l.policy), (format!("`{}`", self.cfg.method.aux_loss_column().unwrap_or("proxy_q_loss")), l.proxy_q)];
+        match named.into_iter().find(|(_, v)| v.is_some_and(|x| !x.is_finite())) {
+            Some((what, Some(v))) => Err(self.diverged(dir, what, v as f64)),
+            _ => Ok(()),
+        }
+    }
+
+    /// The health check before anything is written: every network's weights are finite.
+    fn check_weights(&self, dir: &Path) -> Result<(), TrainError> {
+        let mut nets = vec![("policy".to_string(), self.learner.policy.snapshot()?)];
+        for (name, net) in self.method.nets() {
+            nets.push((name.to_string(), net.snapshot()?));
+        }
+        for (name, p) in self.method.policies() {
+            nets.push((name, p.snapshot()?));
+        }
+        for (name, snap) in nets {
+            if let Some(v) = snap.params.iter().find(|x| !x.is_finite()) {
+                return Err(self.diverged(dir, format!("a weight of network `{name}`"), *v as f64));
+            }
+        }
+        Ok(())
+    }
+
+    /// Records the divergence in `dir/failed.json` (so a sweep does not average or retry the
+    /// run) and builds the error.
+    fn diverged(&self, dir: &Path, what: String, value: f64) -> TrainError {
+        let hint = format!("; lower `lr` (now {}) or check the configuration", self.cfg.methods.lr);
+        let err = TrainError::Diverged { what, value, step: self.acc.total_steps, expert_involved: self.acc.expert_involved_steps, hint };
+        let record = serde_json::json!({ "reason": "diverged", "message": err.to_string(), "total_steps": self.acc.total_steps });
+        let _ = state::write_atomic(&dir.join(FAILED_FILE), serde_json::to_string_pretty(&record).expect("json").as_bytes());
+        err
+    }
+
     /// Evaluates the agent alone, appends a metrics row, and saves the best and last checkpoints.
     fn evaluate(&mut self, dir: &Path, wall_s: f64) -> Result<(), TrainError> {
+        self.check_weights(dir)?;
         let (method, policy) = (&self.method, &self.learner.policy);
         let mut act = |s: &[f32]| method.act(s).unwrap_or_else(|| policy.act(s));
         let r = evaluate_with(&mut *self.eval_env, &mut act, &self.learner.spaces, self.cfg.eval_episodes, self.cfg.eval_seed_start)?;
@@ -333,9 +377,13 @@ impl Run {
 
 /// Starts a new run in `dir`, which must not exist or be empty.
 pub fn start(cfg: TrainConfig, dir: &Path, progress: &mut dyn FnMut(&Progress) -> bool) -> Result<Summary, TrainError> {
-    if dir.exists() {
-        let empty = std::fs::read_dir(dir).map_err(|source| TrainError::Io { what: "cannot read run directory", path: dir.into(), source })?.next().is_none();
-        if !empty {
+    // Everything is checked before anything is written.
+    let mut run = Run::new(&cfg)?;
+    let created = !dir.exists();
+    if !created {
+        let entries = std::fs::read_dir(dir).map_err(|source| TrainError::Io { what: "cannot read run directory", path: dir.into(), error: source })?;
+        // A lock file alone is another process starting a run here: the lock says so below.
+        if entries.flatten().any(|e| e.file_name() != state::LOCK_FILE) {
             return Err(TrainError::Run(format!(
                 "`{}` is not empty: refusing to overwrite it (resume a run with --resume {}, or choose another --out)",
                 dir.display(),
@@ -343,10 +391,19 @@ pub fn start(cfg: TrainConfig, dir: &Path, progress: &mut dyn FnMut(&Progress) -
             )));
         }
     }
-    let mut run = Run::new(&cfg)?;
-    std::fs::create_dir_all(dir).map_err(|source| TrainError::Io { what: "cannot create run directory", path: dir.into(), source })?;
-    state::write_atomic(&dir.join("config.toml"), run.cfg.config().to_toml().as_bytes())?;
-    run.train(dir, progress)
+    std::fs::create_dir_all(dir).map_err(|source| TrainError::Io { what: "cannot create run directory", path: dir.into(), error: source })?;
+    let lock = state::DirLock::acquire(dir, "run")?;
+    if let Err(e) = state::write_atomic(&dir.join("config.toml"), run.cfg.config().to_toml().as_bytes()) {
+        // Leave the directory as it was, so the same command can be run again.
+        drop(lock);
+        if created {
+            let _ = std::fs::remove_dir(dir);
+        }
+        return Err(e);
+    }
+    let out = run.train(dir, progress);
+    drop(lock);
+    out
 }
 
 /// Loads a run directory's configuration (`config.toml`).
@@ -365,6 +422,10 @@ pub fn load_config(dir: &Path) -> Result<TrainConfig, TrainError> {
 pub fn resume(dir: &Path, progress: &mut dyn FnMut(&Progress) -> bool) -> Result<Summary, TrainError> {
     let cfg = load_config(dir)?;
     let mut run = Run::new(&cfg)?;
+    let _lock = state::DirLock::acquire(dir, "run")?;
+    // What a killed or failed writer left behind.
+    state::remove_stale_temp_files(dir);
+    state::remove_stale_temp_files(&dir.join("state"));
     run.restore(dir)?;
     if run.done() {
         if let Ok(text) = std::fs::read_to_string(dir.join("summary.json")) {
@@ -381,13 +442,17 @@ pub fn resume(dir: &Path, progress: &mut dyn FnMut(&Progress) -> bool) -> Result
 /// evaluation seeds).
 pub fn evaluate_checkpoint(cfg: &TrainConfig, path: &Path, episodes: u64, seed_start: Option<u64>) -> Result<(EvalResult, Resolved), TrainError> {
     let cfg = cfg.resolve()?;
+    let first = seed_start.unwrap_or(cfg.eval_seed_start);
+    if first.checked_add(episodes).is_none() {
+        return Err(TrainError::Config(format!("evaluation seeds {first} + {episodes} episodes overflow a 64-bit seed")));
+    }
     let mut env = aim_envs::make_with(cfg.env_id(), &cfg.eval_env)?;
     let mut policy = Policy::new(&cfg.spaces, cfg.methods.lr, 0);
     // What the method acts with (pi_r, or an ensemble).
     let mut method = cfg.method.build(&cfg.methods, &cfg.spaces, 0);
     method.load_checkpoint(&mut policy, path)?;
     let mut act = |s: &[f32]| method.act(s).unwrap_or_else(|| policy.act(s));
-    let r = evaluate_with(&mut *env, &mut act, &cfg.spaces, episodes, seed_start.unwrap_or(cfg.eval_seed_start))?;
+    let r = evaluate_with(&mut *env, &mut act, &cfg.spaces, episodes, first)?;
     Ok((r, cfg))
 }
 
@@ -558,6 +623,59 @@ mod tests {
         assert_eq!(std::fs::read_to_string(d.path().join("keep.txt")).unwrap(), "x");
         let err = resume(d.path(), &mut |_| true).unwrap_err().to_string();
         assert!(err.contains("not a run directory"), "{err}");
+    }
+
+    #[test]
+    fn a_diverging_run_stops_naming_the_network_and_keeps_its_last_good_files() {
+        let d = tempfile::tempdir().unwrap();
+        let dir = d.path().join("r");
+        assert!(matches!(start(tiny(MethodKind::Aim, 2), &dir, &mut |p| p.total_steps < 150), Err(TrainError::Interrupted)));
+        let keep: Vec<(String, Vec<u8>)> = ["last.safetensors", "best.safetensors", "metrics.csv", "state/state.safetensors"]
+            .iter()
+            .map(|f| (f.to_string(), std::fs::read(dir.join(f)).unwrap()))
+            .collect();
+        // Poison one weight of the proxy Q: the next update's loss or the next check sees it.
+        let mut run = Run::new(&load_config(&dir).unwrap()).unwrap();
+        run.restore(&dir).unwrap();
+        for (name, q) in run.method.nets_mut() {
+            if name == "proxy_q" {
+                let mut snap = q.snapshot().unwrap();
+                snap.params[0] = f32::NAN;
+                q.restore(&snap).unwrap();
+            }
+        }
+        let e = run.train(&dir, &mut |_| true).unwrap_err();
+        assert!(matches!(e, TrainError::Diverged { .. }), "{e}");
+        let msg = e.to_string();
+        assert!(msg.contains("diverged at environment step") && (msg.contains("aim.proxy_q_loss") || msg.contains("`proxy_q`")), "{msg}");
+        for (f, bytes) in keep {
+            assert_eq!(std::fs::read(dir.join(&f)).unwrap(), bytes, "{f} was overwritten");
+        }
+        assert!(!dir.join("summary.json").exists());
+        let failed = std::fs::read_to_string(dir.join(FAILED_FILE)).unwrap();
+        assert!(failed.contains("diverged"), "{failed}");
+    }
+
+    #[test]
+    fn a_run_directory_in_use_is_refused() {
+        let d = tempfile::tempdir().unwrap();
+        let dir = d.path().join("r");
+        assert!(matches!(start(tiny(MethodKind::Bc, 0), &dir, &mut |p| p.total_steps < 30), Err(TrainError::Interrupted)));
+        let lock = state::DirLock::acquire(&dir, "run").unwrap();
+        let e = resume(&dir, &mut |_| true).unwrap_err().to_string();
+        assert!(e.contains("is in use"), "{e}");
+        // A new run into an empty directory another process is starting in: the same message.
+        let fresh = d.path().join("fresh");
+        std::fs::create_dir(&fresh).unwrap();
+        let other = state::DirLock::acquire(&fresh, "run").unwrap();
+        let e = start(tiny(MethodKind::Bc, 0), &fresh, &mut |_| true).unwrap_err().to_string();
+        assert!(e.contains("is in use"), "{e}");
+        drop((lock, other));
+        // A killed writer's temporary file does not stop a resume.
+        std::fs::write(dir.join("state/.state.safetensors.tmp-4242"), b"junk").unwrap();
+        resume(&dir, &mut |_| true).unwrap();
+        assert!(!dir.join("state/.state.safetensors.tmp-4242").exists());
+        assert!(!dir.join(state::LOCK_FILE).exists(), "the lock is released at the end");
     }
 
     #[test]

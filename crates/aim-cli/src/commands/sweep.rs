@@ -8,7 +8,7 @@
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, ExitCode};
-use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::Mutex;
 
 use aim_learn::algo::MethodKind;
@@ -28,7 +28,7 @@ pub struct SweepArgs {
     #[arg(long, default_value = "0-4")]
     seeds: String,
     /// Expert-involved steps of every run.
-    #[arg(long, default_value_t = 2000, value_parser = clap::value_parser!(u64).range(1..))]
+    #[arg(long, default_value_t = 2000, value_parser = clap::value_parser!(u64).range(1..=i64::MAX as u64))]
     budget: u64,
     /// The sweep directory.
     #[arg(long)]
@@ -39,6 +39,9 @@ pub struct SweepArgs {
     /// A TOML configuration applied to every run (env, method, seed and budget come from the sweep).
     #[arg(long)]
     config: Option<PathBuf>,
+    /// Print one JSON object (the runs' summaries and the failed runs) instead of the table.
+    #[arg(long)]
+    json: bool,
 }
 
 /// What `sweep.toml` records.
@@ -126,6 +129,17 @@ pub fn run(args: SweepArgs) -> anyhow::Result<ExitCode> {
         }
     }
     let spec_path = args.out.join("sweep.toml");
+    // A lock file alone is another sweep starting here: the lock says so below.
+    let holds_more_than_a_lock = |dir: &Path| std::fs::read_dir(dir).map(|d| d.flatten().any(|e| e.file_name() != aim_learn::state::LOCK_FILE)).unwrap_or(true);
+    if args.out.exists() && !args.out.is_dir() {
+        anyhow::bail!("--out `{}` is not a directory", args.out.display());
+    }
+    if !spec_path.exists() && args.out.exists() && holds_more_than_a_lock(&args.out) {
+        anyhow::bail!("`{}` is not empty and holds no sweep.toml: refusing to write a sweep into it", args.out.display());
+    }
+    std::fs::create_dir_all(&args.out).with_context(|| format!("cannot create `{}`", args.out.display()))?;
+    let _lock = aim_learn::state::DirLock::acquire(&args.out, "sweep")?;
+    aim_learn::state::remove_stale_temp_files(&args.out);
     if spec_path.exists() {
         let text = std::fs::read_to_string(&spec_path).with_context(|| format!("cannot read `{}`", spec_path.display()))?;
         let existing: SweepSpec = toml::from_str(&text).with_context(|| format!("`{}` is not a sweep description", spec_path.display()))?;
@@ -134,15 +148,12 @@ pub fn run(args: SweepArgs) -> anyhow::Result<ExitCode> {
                 "`{}` holds a different sweep ({} with {:?}, seeds {:?}, budget {}): refusing to mix results; choose another --out",
                 args.out.display(),
                 existing.env,
-                existing.methods,
+                existing.methods.iter().map(|m| m.name()).collect::<Vec<_>>(),
                 existing.seeds,
                 existing.budget
             );
         }
-    } else if args.out.exists() && std::fs::read_dir(&args.out).map(|mut d| d.next().is_some()).unwrap_or(true) {
-        anyhow::bail!("`{}` is not empty and holds no sweep.toml: refusing to write a sweep into it", args.out.display());
     } else {
-        std::fs::create_dir_all(&args.out).with_context(|| format!("cannot create `{}`", args.out.display()))?;
         crate::output::write_atomic(&spec_path, toml::to_string(&spec)?.as_bytes())?;
     }
     let shared_config = match &spec.config {
@@ -154,6 +165,13 @@ pub fn run(args: SweepArgs) -> anyhow::Result<ExitCode> {
         None => None,
     };
 
+    // Ctrl-C or a SIGTERM ends the children too (their runs resume exactly later).
+    let interrupted = std::sync::Arc::new(AtomicBool::new(false));
+    {
+        let flag = interrupted.clone();
+        let _ = ctrlc::set_handler(move || flag.store(true, Ordering::SeqCst));
+    }
+
     // Longest runs first, so the cores finish together (the table keeps the given order).
     let mut pairs: Vec<(MethodKind, u64)> = spec.methods.iter().flat_map(|&m| spec.seeds.iter().map(move |&s| (m, s))).collect();
     let table_order = pairs.clone();
@@ -161,16 +179,24 @@ pub fn run(args: SweepArgs) -> anyhow::Result<ExitCode> {
     let jobs = args.jobs.map(|j| j as usize).unwrap_or_else(|| std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1));
     let exe = std::env::current_exe().context("cannot find the aim executable")?;
     let next = AtomicUsize::new(0);
-    let failures = Mutex::new(Vec::new());
+    let failures: Mutex<Vec<(MethodKind, u64, String)>> = Mutex::new(Vec::new());
     let start = std::time::Instant::now();
     std::thread::scope(|scope| {
         for _ in 0..jobs.min(pairs.len()) {
             scope.spawn(|| loop {
+                if interrupted.load(Ordering::SeqCst) {
+                    break;
+                }
                 let i = next.fetch_add(1, Ordering::SeqCst);
-                let Some((method, seed)) = pairs.get(i) else { break };
-                let dir = run_dir(&args.out, *method, &spec.env, *seed);
+                let Some(&(method, seed)) = pairs.get(i) else { break };
+                let dir = run_dir(&args.out, method, &spec.env, seed);
                 if dir.join("summary.json").exists() {
                     eprintln!("{method} seed {seed}: finished before, skipped");
+                    continue;
+                }
+                if let Some(why) = failed_before(&dir) {
+                    // A diverged run diverges again: it is listed, not retried.
+                    failures.lock().unwrap().push((method, seed, why));
                     continue;
                 }
                 let mut cmd = Command::new(&exe);
@@ -184,32 +210,95 @@ pub fn run(args: SweepArgs) -> anyhow::Result<ExitCode> {
                         cmd.arg("--config").arg(c);
                     }
                 }
+                // The child stops by itself if this process dies.
+                cmd.env(super::train::PARENT_ENV, std::process::id().to_string());
                 let t = std::time::Instant::now();
-                match cmd.output() {
+                match run_child(cmd, &interrupted) {
                     Ok(o) if o.status.success() => eprintln!("{method} seed {seed}: done in {:.0} s", t.elapsed().as_secs_f64()),
-                    Ok(o) => failures.lock().unwrap().push(format!("{method} seed {seed}: {}", String::from_utf8_lossy(&o.stderr).trim())),
-                    Err(e) => failures.lock().unwrap().push(format!("{method} seed {seed}: cannot start aim: {e}")),
+                    Ok(_) if interrupted.load(Ordering::SeqCst) => eprintln!("{method} seed {seed}: stopped"),
+                    Ok(o) => {
+                        let why = String::from_utf8_lossy(&o.stderr).trim().to_string();
+                        eprintln!("{method} seed {seed}: failed: {why}");
+                        failures.lock().unwrap().push((method, seed, why));
+                    }
+                    Err(e) => failures.lock().unwrap().push((method, seed, format!("cannot start aim: {e}"))),
                 }
             });
         }
     });
-    let failures = failures.into_inner().unwrap();
-    if !failures.is_empty() {
-        anyhow::bail!("{} run(s) failed (rerun the same command to resume):\n{}", failures.len(), failures.join("\n"));
+    if interrupted.load(Ordering::SeqCst) {
+        anyhow::bail!("interrupted: the runs in progress were stopped; rerun the same command to resume the sweep");
     }
+    let failures = failures.into_inner().unwrap();
     let mut summaries = Vec::new();
     for (method, seed) in &table_order {
+        if failures.iter().any(|(m, s, _)| m == method && s == seed) {
+            continue;
+        }
         let p = run_dir(&args.out, *method, &spec.env, *seed).join("summary.json");
         let text = std::fs::read_to_string(&p).with_context(|| format!("cannot read `{}`", p.display()))?;
         summaries.push(serde_json::from_str::<Summary>(&text).with_context(|| format!("`{}`", p.display()))?);
     }
     let expert = expert_row(&resolved[0])?;
-    let (md, csv) = tables(&spec, &summaries, expert);
+    let (mut md, csv) = tables(&spec, &summaries, expert);
+    if !failures.is_empty() {
+        md.push_str(&format!("\nFailed runs ({}; not in the means above):\n\n", failures.len()));
+        for (m, s, why) in &failures {
+            md.push_str(&format!("- {m} seed {s}: {}\n", why.lines().last().unwrap_or("").trim_start_matches("error: ")));
+        }
+    }
     crate::output::write_atomic(&args.out.join("table.md"), md.as_bytes())?;
     crate::output::write_atomic(&args.out.join("table.csv"), csv.as_bytes())?;
-    print!("{md}");
+    if args.json {
+        let failed: Vec<serde_json::Value> = failures.iter().map(|(m, s, why)| serde_json::json!({ "method": m, "seed": s, "error": why })).collect();
+        crate::output::print_json(&serde_json::json!({ "env": spec.env, "runs": summaries, "failed": failed, "table_md": args.out.join("table.md"), "table_csv": args.out.join("table.csv") }))?;
+    } else {
+        crate::output::print_text(&md)?;
+    }
     eprintln!("sweep of {} runs finished in {:.0} s; tables in {}", pairs.len(), start.elapsed().as_secs_f64(), args.out.display());
-    Ok(ExitCode::SUCCESS)
+    if failures.is_empty() {
+        Ok(ExitCode::SUCCESS)
+    } else {
+        eprintln!("{} run(s) failed (listed under the table; rerun the same command to retry those that did not diverge)", failures.len());
+        Ok(ExitCode::from(1))
+    }
+}
+
+/// Why a run failed for good (its `failed.json`, written when its training diverged).
+fn failed_before(dir: &Path) -> Option<String> {
+    let text = std::fs::read_to_string(dir.join(aim_learn::train::FAILED_FILE)).ok()?;
+    let v: serde_json::Value = serde_json::from_str(&text).ok()?;
+    Some(v["message"].as_str().unwrap_or("failed").to_string())
+}
+
+/// Runs a child to its end, or kills it when `interrupted` is set.
+fn run_child(mut cmd: Command, interrupted: &AtomicBool) -> std::io::Result<std::process::Output> {
+    use std::io::Read;
+    let mut child = cmd.stdout(std::process::Stdio::piped()).stderr(std::process::Stdio::piped()).spawn()?;
+    // Read both pipes on their own threads so a chatty child never blocks.
+    let mut out_pipe = child.stdout.take().expect("piped");
+    let mut err_pipe = child.stderr.take().expect("piped");
+    let out_reader = std::thread::spawn(move || {
+        let mut b = Vec::new();
+        let _ = out_pipe.read_to_end(&mut b);
+        b
+    });
+    let err_reader = std::thread::spawn(move || {
+        let mut b = Vec::new();
+        let _ = err_pipe.read_to_end(&mut b);
+        b
+    });
+    let status = loop {
+        if let Some(status) = child.try_wait()? {
+            break status;
+        }
+        if interrupted.load(Ordering::SeqCst) {
+            let _ = child.kill();
+            break child.wait()?;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    };
+    Ok(std::process::Output { status, stdout: out_reader.join().unwrap_or_default(), stderr: err_reader.join().unwrap_or_default() })
 }
 
 /// The expert's own figures on the runs' evaluation episodes (the resolved configuration's: on

@@ -83,6 +83,9 @@ pub struct TrainArgs {
     /// MetaDrive: the evaluation scenarios, test (default) or train.
     #[arg(long)]
     eval_split: Option<Split>,
+    /// MetaDrive: build the out-ramp along its road (upstream lays it across; see the README).
+    #[arg(long)]
+    ramp_fix: bool,
     /// Threads of the network kernels (default: all cores).
     #[arg(long)]
     threads: Option<usize>,
@@ -178,7 +181,38 @@ fn config_from(args: &TrainArgs) -> anyhow::Result<TrainConfig> {
     if let Some(v) = args.eval_split {
         cfg.env.eval_split = Some(v);
     }
+    if args.ramp_fix {
+        cfg.env.ramp_fix = Some(true);
+    }
     Ok(cfg)
+}
+
+/// The flags given that would change a run (all but --threads and --json), for `--resume`.
+fn run_changing_flags(a: &TrainArgs) -> Vec<&'static str> {
+    let set = [
+        ("--env", a.env.is_some()),
+        ("--method", a.method.is_some()),
+        ("--seed", a.seed.is_some()),
+        ("--budget", a.budget.is_some()),
+        ("--no-td", a.no_td),
+        ("--warmup-steps", a.warmup_steps.is_some()),
+        ("--warmup-trajectories", a.warmup_trajectories.is_some()),
+        ("--delta", a.delta.is_some()),
+        ("--recompute-eps", a.recompute_eps),
+        ("--grad-steps", a.grad_steps.is_some()),
+        ("--batch-size", a.batch_size.is_some()),
+        ("--eval-every", a.eval_every.is_some()),
+        ("--eval-episodes", a.eval_episodes.is_some()),
+        ("--actions", a.actions.is_some()),
+        ("--frame-stack", a.frame_stack.is_some()),
+        ("--max-total-steps", a.max_total_steps.is_some()),
+        ("--td-bootstrap", a.td_bootstrap.is_some()),
+        ("--expert", a.expert.is_some()),
+        ("--split", a.split.is_some()),
+        ("--eval-split", a.eval_split.is_some()),
+        ("--ramp-fix", a.ramp_fix),
+    ];
+    set.into_iter().filter(|(_, on)| *on).map(|(name, _)| name).collect()
 }
 
 fn progress_bar(budget: u64) -> ProgressBar {
@@ -206,11 +240,24 @@ fn report(summary: &Summary, json: bool, dir: &std::path::Path) -> anyhow::Resul
     Ok(())
 }
 
+/// Set by `aim sweep` for its children: the PID of the sweep. A child whose parent is gone
+/// stops (as a kill would: the run resumes exactly).
+pub const PARENT_ENV: &str = "AIM_SWEEP_PID";
+
+/// Whether the sweep that started this process (if any) has died.
+fn orphaned(parent: Option<u32>) -> bool {
+    parent.is_some_and(|p| std::os::unix::process::parent_id() != p)
+}
+
 pub fn run_train(args: TrainArgs) -> anyhow::Result<ExitCode> {
     // Results do not depend on the thread count (the native kernels are deterministic).
     aim_learn::init_threads(args.threads);
+    let parent: Option<u32> = std::env::var(PARENT_ENV).ok().and_then(|v| v.parse().ok());
     let mut bar: Option<ProgressBar> = None;
     let mut on_progress = |p: &Progress| {
+        if p.total_steps % 256 == 0 && orphaned(parent) {
+            return false;
+        }
         let b = bar.get_or_insert_with(|| progress_bar(p.budget));
         if p.total_steps % 16 == 0 || p.expert_involved_steps == p.budget {
             b.set_position(p.expert_involved_steps);
@@ -220,6 +267,13 @@ pub fn run_train(args: TrainArgs) -> anyhow::Result<ExitCode> {
         true
     };
     let (summary, dir) = if let Some(dir) = &args.resume {
+        let changing = run_changing_flags(&args);
+        if !changing.is_empty() {
+            anyhow::bail!(
+                "--resume continues a run exactly as its config.toml says; {} would change it (only --threads and --json apply to a resumed run)",
+                changing.join(", ")
+            );
+        }
         let s = train::resume(dir, &mut on_progress).with_context(|| format!("cannot resume `{}`", dir.display()))?;
         (s, dir.clone())
     } else {

@@ -157,6 +157,10 @@ pub fn check_text(text: &str) -> Result<(), Failure> {
         }
         steps.push(step);
     }
+    // A recording cut short (at a line boundary) is not a pass: the reset line lists every action.
+    if steps.len() != reset.actions.len() {
+        return Err(Failure::Malformed { line: steps.len() + 2, why: format!("truncated: {} step lines for the {} recorded actions", steps.len(), reset.actions.len()) });
+    }
     let recorded: Vec<usize> = steps.iter().map(|s| s.action).collect();
     if recorded != reset.actions[..recorded.len().min(reset.actions.len())] {
         return Err(Failure::Malformed { line: 1, why: "the actions list disagrees with the step lines".into() });

@@ -175,7 +175,7 @@ impl Method for EnsembleDagger {
         let s: EnsembleDaggerState = decode_state(MethodKind::EnsembleDagger, json)?;
         self.gate.restore(s.phase);
         self.eps = s.eps;
-        self.ensemble.restore(&s.ensemble).map_err(|why| StateError { method: "ensemble-dagger", source: serde::de::Error::custom(why) })
+        self.ensemble.restore(&s.ensemble).map_err(|why| StateError { method: "ensemble-dagger", error: serde::de::Error::custom(why) })
     }
 
 }

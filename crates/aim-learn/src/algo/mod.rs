@@ -231,11 +231,10 @@ pub struct Losses {
 
 /// A method's resumable state could not be read back.
 #[derive(Debug, thiserror::Error)]
-#[error("the saved state of `{method}` does not fit: {source}")]
+#[error("the saved state of `{method}` does not fit: {error}")]
 pub struct StateError {
     pub method: &'static str,
-    #[source]
-    pub source: serde_json::Error,
+    pub error: serde_json::Error,
 }
 
 /// Encodes a method's typed state (see [`Method::save_state`]).
@@ -245,7 +244,7 @@ pub fn encode_state<T: serde::Serialize>(state: &T) -> String {
 
 /// Decodes a method's typed state (see [`Method::load_state`]).
 pub fn decode_state<T: serde::de::DeserializeOwned>(method: MethodKind, json: &str) -> Result<T, StateError> {
-    serde_json::from_str(json).map_err(|source| StateError { method: method.name(), source })
+    serde_json::from_str(json).map_err(|error| StateError { method: method.name(), error })
 }
 
 /// One interactive learning method.

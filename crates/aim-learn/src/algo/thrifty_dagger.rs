@@ -425,7 +425,7 @@ impl Method for ThriftyDagger {
         self.switches = s.switches;
         self.success_human = s.success_human;
         self.success_novice = s.success_novice;
-        self.ensemble.restore(&s.ensemble).map_err(|why| StateError { method: "thrifty-dagger", source: serde::de::Error::custom(why) })
+        self.ensemble.restore(&s.ensemble).map_err(|why| StateError { method: "thrifty-dagger", error: serde::de::Error::custom(why) })
     }
 
     fn nets(&self) -> Vec<(&'static str, &QNet)> {
