@@ -1,4 +1,5 @@
-//! Prints the network benchmark: `cargo run --release -p aim-learn --example bench_nn [-- burn] [quick]`.
+//! Prints the network benchmark: `cargo run --release -p aim-learn --example bench_nn [-- burn] [quick]`
+//! (examples build with the `reference-engine` feature, through the self dev-dependency).
 fn main() {
     let args: Vec<String> = std::env::args().collect();
     let threads = std::env::var("RAYON_NUM_THREADS").ok().and_then(|s| s.parse().ok());

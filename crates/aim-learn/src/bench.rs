@@ -60,6 +60,9 @@ pub fn nn(quick: bool) -> Vec<NnBenchRow> {
 /// The five workloads on the given engine: MiniGrid CNN (3 channels, 4 actions) cross-entropy step
 /// at batch 200; MLP 259-256-256-2 (tanh, MSE) step at batch 1024; Q-MLP 261-256-256-1 (weighted
 /// regression) step at batch 1024; CNN and MLP action selection at batch 1. Adam lr 1e-4.
+///
+/// [`Engine::Burn`] needs the `reference-engine` feature (the benches and examples have it; the
+/// `aim` binary does not): without it this panics with [`Engine::check`]'s message.
 pub fn nn_with(engine: Engine, quick: bool) -> Vec<NnBenchRow> {
     let threads = rayon::current_num_threads();
     let scale = if quick { 1 } else { 4 };

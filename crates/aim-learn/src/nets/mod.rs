@@ -7,7 +7,9 @@
 //!
 //! Each network owns its Adam optimizer ([`AdamConfig`], PyTorch defaults). Two engines compute
 //! the same functions: [`Engine::Native`] (hand-written kernels, the default, fast on small
-//! networks) and [`Engine::Burn`] (burn 0.22 flex backend, the reference). Weights start from a
+//! networks) and [`Engine::Burn`] (burn 0.22 flex backend, the reference; compiled only with the
+//! `reference-engine` feature, which the tests turn on and the `aim` binary leaves off, see
+//! [`Engine::check`]). Weights start from a
 //! seed by our own generator, so both engines start from the same numbers, and are saved as
 //! safetensors with PyTorch names and layouts (`l0.weight` `[out, in]`, `conv1.weight`
 //! `[out, in, 2, 2]`).
@@ -15,6 +17,10 @@
 //! A target network is a `clone()` of the online network, moved with
 //! [`QMlp::soft_update`] / [`GridCnn::soft_update`].
 
+#[cfg(feature = "reference-engine")]
+mod burn_ref;
+#[cfg(not(feature = "reference-engine"))]
+#[path = "burn_stub.rs"]
 mod burn_ref;
 mod categorical;
 mod cnn;
@@ -46,7 +52,45 @@ pub enum Engine {
     #[default]
     Native,
     /// burn 0.22.1, flex backend (autodiff for training, `valid()` copies for acting).
+    ///
+    /// Needs the `reference-engine` feature of aim-learn (on for its tests, benches and
+    /// examples; off for the `aim` binary). The variant exists either way, so configurations
+    /// naming it still (de)serialize; building a network with it without the feature panics with
+    /// [`Engine::check`]'s message.
     Burn,
+}
+
+impl Engine {
+    /// Whether this build can compute networks with this engine ([`Engine::Burn`] needs the
+    /// `reference-engine` feature).
+    pub fn is_available(self) -> bool {
+        match self {
+            Engine::Native => true,
+            Engine::Burn => cfg!(feature = "reference-engine"),
+        }
+    }
+
+    /// `Ok` where [`Engine::is_available`], else [`NetError::Unsupported`] saying how to get the
+    /// engine. The network constructors panic with this message, so code that takes the engine
+    /// from its user should call this first.
+    pub fn check(self) -> Result<(), NetError> {
+        if self.is_available() {
+            Ok(())
+        } else {
+            Err(NetError::Unsupported(format!(
+                "the {self:?} engine is not in this build: aim-learn was built without the \
+                 reference engine (enable its `reference-engine` feature, e.g. \
+                 `cargo build --release -p aim-learn --features reference-engine`)"
+            )))
+        }
+    }
+
+    /// Panics with [`Engine::check`]'s message where the engine is not available.
+    fn require(self) {
+        if let Err(e) = self.check() {
+            panic!("{e}");
+        }
+    }
 }
 
 /// Sets the number of threads of the (global rayon) pool used by both engines.
@@ -145,6 +189,7 @@ enum MlpCore {
 impl MlpCore {
     fn new(dims: &[usize], out_act: OutAct, cfg: &MlpConfig, seed: u64) -> Self {
         assert!(dims.iter().all(|&d| d > 0), "layer widths must be positive: {dims:?}");
+        cfg.engine.require();
         let p = dense::mlp_init(dims, seed);
         match cfg.engine {
             Engine::Native => MlpCore::Native(NativeMlp::new(dims, out_act, p, cfg.adam)),
@@ -243,6 +288,8 @@ pub struct PolicyMlp {
 
 impl PolicyMlp {
     /// A network initialised from `seed` (PyTorch-like init; same seed, same weights, either engine).
+    ///
+    /// Panics where `cfg.engine` is not in this build ([`Engine::check`]).
     pub fn new(cfg: &MlpConfig, seed: u64) -> Self {
         let mut dims = vec![cfg.obs_dim];
         dims.extend(&cfg.hidden);
@@ -322,6 +369,8 @@ pub struct QMlp {
 
 impl QMlp {
     /// A network initialised from `seed`; its input is `obs_dim + act_dim`.
+    ///
+    /// Panics where `cfg.engine` is not in this build ([`Engine::check`]).
     pub fn new(cfg: &MlpConfig, seed: u64) -> Self {
         let mut dims = vec![cfg.obs_dim + cfg.act_dim];
         dims.extend(&cfg.hidden);
@@ -442,8 +491,11 @@ pub struct GridCnn {
 
 impl GridCnn {
     /// A network initialised from `seed` (PyTorch-like init; same seed, same weights, either engine).
+    ///
+    /// Panics where `cfg.engine` is not in this build ([`Engine::check`]).
     pub fn new(cfg: &CnnConfig, seed: u64) -> Self {
         assert!(cfg.channels > 0 && cfg.n_outputs > 0, "channels and outputs must be positive");
+        cfg.engine.require();
         let p = cnn::cnn_init(cfg.channels, cfg.n_outputs, seed);
         let core = match cfg.engine {
             Engine::Native => {

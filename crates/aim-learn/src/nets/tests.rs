@@ -585,3 +585,16 @@ fn networks_are_send_and_sync() {
     send::<QMlp>();
     send::<GridCnn>();
 }
+
+/// The burn comparisons above need the reference engine: the self dev-dependency in
+/// `crates/aim-learn/Cargo.toml` turns the `reference-engine` feature on for every test build, so
+/// they are never silently left out. (Without the feature this file would not compile.)
+#[test]
+fn tests_are_built_with_the_reference_engine() {
+    assert!(cfg!(feature = "reference-engine"));
+    assert!(Engine::Burn.is_available() && Engine::Burn.check().is_ok());
+    assert!(Engine::Native.is_available());
+    // Configurations name the engine the same way with or without the feature.
+    assert_eq!(serde_json::to_string(&Engine::Burn).unwrap(), "\"Burn\"");
+    assert_eq!(serde_json::from_str::<Engine>("\"Burn\"").unwrap(), Engine::Burn);
+}
