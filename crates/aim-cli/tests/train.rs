@@ -157,3 +157,124 @@ fn sweep_runs_every_pair_skips_finished_ones_and_refuses_to_mix() {
         assert!(!dir.exists());
     }
 }
+
+#[test]
+fn resume_refuses_flags_that_would_change_the_run() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("r");
+    assert!(train("bc", &dir, &[]).status.success());
+    let o = aim(&["train", "--resume", dir.to_str().unwrap(), "--budget", "500", "--seed", "3"]);
+    assert_eq!(o.status.code(), Some(2));
+    let e = text(&o.stderr);
+    assert!(e.contains("--seed, --budget would change it"), "{e}");
+    // --threads and --json apply.
+    let o = aim(&["train", "--resume", dir.to_str().unwrap(), "--threads", "1", "--json"]);
+    assert!(o.status.success(), "{}", text(&o.stderr));
+}
+
+#[test]
+fn a_closed_stdout_is_not_an_error() {
+    // `aim expert eval ... | head -c 1`: the reader goes away early.
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_aim"))
+        .args(["expert", "eval", "--env", "MiniGrid-MultiRoom-N2-S4-v0", "--episodes", "200"])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    drop(child.stdout.take());
+    let o = child.wait_with_output().unwrap();
+    let e = text(&o.stderr);
+    assert!(!e.contains("panicked") && !e.contains("Broken pipe"), "{e}");
+}
+
+#[test]
+fn a_sweep_lists_a_failed_run_under_the_table_and_leaves_it_out_of_the_means() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cfg = tmp.path().join("tiny.toml");
+    std::fs::write(&cfg, "grad_steps = 1\nbatch_size = 8\neval_episodes = 2\neval_every = 20\n").unwrap();
+    let out = tmp.path().join("sweep");
+    // Seed 1's run diverged before (its failed.json): it is listed, not retried.
+    let dead = out.join("bc__MiniGrid-MultiRoom-N2-S4-v0__1");
+    std::fs::create_dir_all(&dead).unwrap();
+    let args = ["sweep", "--env", "MiniGrid-MultiRoom-N2-S4-v0", "--methods", "bc", "--seeds", "0-1", "--budget", "20", "--config", cfg.to_str().unwrap(), "--out", out.to_str().unwrap(), "--json"];
+    // A directory holding something but no sweep.toml is refused...
+    let o = aim(&args);
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o.stderr));
+    assert!(text(&o.stderr).contains("holds no sweep.toml"), "{}", text(&o.stderr));
+    std::fs::remove_dir_all(&out).unwrap();
+    assert!(aim(&args).status.success());
+    std::fs::remove_file(dead.join("summary.json")).unwrap();
+    std::fs::write(dead.join("failed.json"), r#"{"reason":"diverged","message":"training diverged at environment step 7"}"#).unwrap();
+    let o = aim(&args);
+    assert_eq!(o.status.code(), Some(1), "{}", text(&o.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(v["runs"].as_array().unwrap().len(), 1, "{v}");
+    assert_eq!(v["failed"][0]["seed"], 1, "{v}");
+    let md = std::fs::read_to_string(out.join("table.md")).unwrap();
+    assert!(md.contains("Failed runs (1") && md.contains("bc seed 1: training diverged"), "{md}");
+    assert!(md.contains("1 seeds") || md.contains("| bc |"), "{md}");
+}
+
+#[test]
+fn a_full_disk_loses_nothing_and_the_run_resumes_to_the_same_result() {
+    // A small tmpfs where the machine allows mounting one (root on Linux); skipped otherwise.
+    let tmp = tempfile::tempdir().unwrap();
+    let mnt = tmp.path().join("disk");
+    std::fs::create_dir(&mnt).unwrap();
+    let mounted = std::process::Command::new("mount").args(["-t", "tmpfs", "-o", "size=64k", "tmpfs", mnt.to_str().unwrap()]).status().is_ok_and(|s| s.success());
+    if !mounted {
+        eprintln!("skipped: cannot mount a tmpfs here");
+        return;
+    }
+    let unmount = || {
+        let _ = std::process::Command::new("umount").arg(&mnt).status();
+    };
+    let result = std::panic::catch_unwind(|| {
+        // 1. The disk is full before config.toml: nothing is left behind, the command can rerun.
+        let filler = mnt.join("filler");
+        let _ = std::fs::write(&filler, vec![0u8; 64 * 1024]);
+        let dir = mnt.join("r");
+        let o = train("aim", &dir, &[]);
+        assert_eq!(o.status.code(), Some(2));
+        let e = text(&o.stderr);
+        assert!(e.contains("No space left on device") && e.matches("os error 28").count() == 1, "{e}");
+        assert!(std::fs::read_dir(&dir).map_or(true, |d| d.flatten().all(|f| f.file_name() == ".lock")), "a dead-end directory was left: {e}");
+        // 2. Space for the config but not for the checkpoints: a clear error, no temp files.
+        std::fs::remove_file(&filler).unwrap();
+        let _ = std::fs::write(&filler, vec![0u8; 40 * 1024]);
+        let o = train("aim", &dir, &[]);
+        assert_eq!(o.status.code(), Some(2), "{}", text(&o.stderr));
+        let leftovers: Vec<_> = walk(&dir).into_iter().filter(|p| p.to_string_lossy().contains(".tmp-")).collect();
+        assert!(leftovers.is_empty(), "{leftovers:?}");
+        // 3. Space again: the run resumes and ends as an uninterrupted one does.
+        std::fs::remove_file(&filler).unwrap();
+        let _ = std::process::Command::new("mount").args(["-o", "remount,size=64m", mnt.to_str().unwrap()]).status();
+        let o = aim(&["train", "--resume", dir.to_str().unwrap(), "--json"]);
+        assert!(o.status.success(), "{}", text(&o.stderr));
+        let resumed: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+        let whole = tmp.path().join("whole");
+        let o = train("aim", &whole, &[]);
+        let full: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+        for key in ["expert_involved_steps", "expert_data", "total_steps", "best", "last", "intervention_rate_quarters"] {
+            assert_eq!(resumed[key], full[key], "{key}");
+        }
+    });
+    unmount();
+    if let Err(e) = result {
+        std::panic::resume_unwind(e);
+    }
+}
+
+fn walk(dir: &Path) -> Vec<std::path::PathBuf> {
+    let mut out = Vec::new();
+    if let Ok(entries) = std::fs::read_dir(dir) {
+        for e in entries.flatten() {
+            let p = e.path();
+            if p.is_dir() {
+                out.extend(walk(&p));
+            }
+            out.push(p);
+        }
+    }
+    out
+}

@@ -392,14 +392,18 @@ pub fn start(cfg: TrainConfig, dir: &Path, progress: &mut dyn FnMut(&Progress) -
         }
     }
     std::fs::create_dir_all(dir).map_err(|source| TrainError::Io { what: "cannot create run directory", path: dir.into(), error: source })?;
-    let lock = state::DirLock::acquire(dir, "run")?;
-    if let Err(e) = state::write_atomic(&dir.join("config.toml"), run.cfg.config().to_toml().as_bytes()) {
-        // Leave the directory as it was, so the same command can be run again.
-        drop(lock);
+    // On failure the directory is left as it was, so the same command can be run again.
+    // (A lock file left by a failed lock counts as empty: a rerun goes ahead.)
+    let undo = |e: TrainError| {
         if created {
             let _ = std::fs::remove_dir(dir);
         }
-        return Err(e);
+        e
+    };
+    let lock = state::DirLock::acquire(dir, "run").map_err(undo)?;
+    if let Err(e) = state::write_atomic(&dir.join("config.toml"), run.cfg.config().to_toml().as_bytes()) {
+        drop(lock);
+        return Err(undo(e));
     }
     let out = run.train(dir, progress);
     drop(lock);
