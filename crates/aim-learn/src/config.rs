@@ -71,6 +71,10 @@ pub struct TrainConfig {
     /// The simulated human's eps in f(a_r, a_h) for continuous actions (discrete: unused).
     #[serde(default = "default_expert_eps")]
     pub expert_eps: f64,
+    /// Also save the resumable state every this many environment steps (besides the ends of
+    /// episodes with an evaluation), so a kill loses at most that much work; 0: episode ends only.
+    #[serde(default = "default_save_every")]
+    pub save_every: u64,
     /// The simulated human (`bfs` on MiniGrid; `planner`, `ppo` or `ppo-sampled` on MetaDrive);
     /// default: the environment's own ([`EnvSpec::default_expert`]).
     #[serde(default)]
@@ -143,6 +147,9 @@ fn default_eval_episodes() -> u64 {
 }
 fn default_expert_eps() -> f64 {
     0.1
+}
+fn default_save_every() -> u64 {
+    2000
 }
 
 fn bad(key: &str, why: impl std::fmt::Display) -> TrainError {
@@ -227,7 +234,7 @@ impl TrainConfig {
         let grad_steps = *c.grad_steps.get_or_insert(if grid { 32 } else { 1 });
         // TOML integers are i64: larger counts cannot be written to config.toml.
         let big = i64::MAX as u64;
-        for (key, v) in [("budget", Some(c.budget)), ("max_total_steps", c.max_total_steps), ("eval_every", Some(c.eval_every)), ("eval_episodes", Some(c.eval_episodes))] {
+        for (key, v) in [("budget", Some(c.budget)), ("max_total_steps", c.max_total_steps), ("eval_every", Some(c.eval_every)), ("eval_episodes", Some(c.eval_episodes)), ("save_every", Some(c.save_every))] {
             if v.is_some_and(|v| v > big) {
                 return Err(bad(key, format!("{} is too large: at most {big}", v.unwrap_or(0))));
             }
@@ -292,6 +299,7 @@ impl TrainConfig {
             eval_episodes: c.eval_episodes,
             eval_seed_start: c.eval_seed_start,
             max_total_steps,
+            save_every: c.save_every,
             expert,
             methods,
             config: c,
@@ -321,6 +329,8 @@ pub struct Resolved {
     pub eval_episodes: u64,
     pub eval_seed_start: u64,
     pub max_total_steps: u64,
+    /// Save the state every this many environment steps too (0: never mid-episode).
+    pub save_every: u64,
     /// The simulated human's name.
     pub expert: String,
     /// What the method's builder reads.

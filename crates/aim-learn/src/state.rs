@@ -46,6 +46,20 @@ pub struct Scalars {
     pub rng: RngState,
     /// The method's own state ([`crate::algo::Method::save_state`]).
     pub method: String,
+    /// Saved in the middle of an episode: what it had done (replayed on resume).
+    #[serde(default)]
+    pub episode: Option<EpisodeProgress>,
+}
+
+/// The part of an episode done when the state was saved: replaying its actions from the
+/// episode's seed (asking the expert at every step, as the loop does) rebuilds the environment
+/// and the expert exactly.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct EpisodeProgress {
+    /// The executed actions (flat, as stored in the buffers).
+    pub actions: Vec<Vec<f32>>,
+    /// Whether an evaluation happened during the episode so far.
+    pub evaluated: bool,
 }
 
 /// A [`Pcg64State`] with its 128-bit words as decimal strings (JSON numbers are doubles).

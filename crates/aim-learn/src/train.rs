@@ -25,7 +25,7 @@ use std::path::Path;
 use std::time::Instant;
 
 use aim_envs::rng::{splitmix64, Pcg64};
-use aim_envs::{Env, Expert};
+use aim_envs::{Env, Expert, Observation};
 
 use crate::agent::{encode_obs, Policy};
 use crate::algo::{Learner, Losses, Method};
@@ -36,7 +36,7 @@ use crate::eval::{evaluate_with, EvalResult};
 use crate::gate::Accounting;
 pub use crate::metrics::{CheckpointFigures, MetricsRow, Summary};
 use crate::metrics::{quarters, write_metrics, LossMeans};
-use crate::state::{self, RunState, Scalars};
+use crate::state::{self, EpisodeProgress, RunState, Scalars};
 
 /// Written into a run directory whose training diverged (what happened, as JSON).
 pub const FAILED_FILE: &str = "failed.json";
@@ -67,6 +67,10 @@ pub struct Run {
     losses: LossMeans,
     window_start: (u64, u64),
     wall_offset: f64,
+    /// The actions of the current episode so far, and whether it had an evaluation (for a
+    /// state saved mid-episode).
+    episode_actions: Vec<Vec<f32>>,
+    episode_evaluated: bool,
 }
 
 impl Run {
@@ -103,7 +107,25 @@ impl Run {
             losses: LossMeans::default(),
             window_start: (0, 0),
             wall_offset: 0.0,
+            episode_actions: Vec::new(),
+            episode_evaluated: false,
         })
+    }
+
+    /// Rebuilds the environment and the expert in the middle of the episode a state was saved
+    /// in: reset from the episode's seed, then its actions, the expert asked at every step as
+    /// the loop asks it.
+    fn replay_episode(&mut self, seed: u64) -> Result<Observation, TrainError> {
+        let (mut obs, _) = self.env.reset(Some(seed));
+        for a in &self.episode_actions {
+            self.expert.act(&*self.env, &obs)?;
+            let step = self.env.step(&self.learner.spaces.to_action(a))?;
+            if step.done() {
+                return Err(TrainError::Run("the saved episode ends before its last saved action: the state does not fit this environment".into()));
+            }
+            obs = step.obs;
+        }
+        Ok(obs)
     }
 
     fn done(&self) -> bool {
@@ -117,10 +139,14 @@ impl Run {
         let start = Instant::now();
         let wall = |offset: f64| offset + start.elapsed().as_secs_f64();
         while !self.done() {
-            // One episode.
-            let (mut obs, _) = self.env.reset(Some(self.cfg.train_seed(self.acc.episodes)));
+            // One episode (or the rest of one, resumed from a state saved in its middle).
+            let seed = self.cfg.train_seed(self.acc.episodes);
+            let (mut obs, mut evaluated) = if self.episode_actions.is_empty() {
+                (self.env.reset(Some(seed)).0, false)
+            } else {
+                (self.replay_episode(seed)?, self.episode_evaluated)
+            };
             let mut s = encode_obs(&obs);
-            let mut evaluated = false;
             loop {
                 if self.acc.expert_involved_steps >= self.next_eval {
                     self.evaluate(dir, wall(self.wall_offset))?;
@@ -136,6 +162,7 @@ impl Run {
                 let control = self.method.gate(&self.learner, &s, &a_r, &a_h);
                 let a = if control.expert_acts { &a_h } else { &a_r };
                 let step = self.env.step(&spaces.to_action(a))?;
+                self.episode_actions.push(a.clone());
                 let s_next = encode_obs(&step.obs);
                 let t = Transition { obs: s, action: a.clone(), next_obs: s_next.clone(), terminated: step.terminated, agent_action: a_r.clone() };
                 let takeover_start = self.acc.record(control);
@@ -163,7 +190,14 @@ impl Run {
                 }
                 s = s_next;
                 obs = step.obs;
+                if self.cfg.save_every > 0 && self.acc.total_steps % self.cfg.save_every == 0 && !self.done() {
+                    // On long episodes too, a kill loses at most `save_every` steps.
+                    self.episode_evaluated = evaluated;
+                    self.check_weights(dir)?;
+                    state::save(&self.state(wall(self.wall_offset))?, dir)?;
+                }
             }
+            self.episode_actions.clear();
             self.acc.end_episode();
             let l = self.method.after_episode(&mut self.learner);
             self.check_losses(dir, l)?;
@@ -337,6 +371,7 @@ impl Run {
                 wall_s,
                 rng: self.learner.rng.state().into(),
                 method: self.method.save_state(),
+                episode: (!self.episode_actions.is_empty()).then(|| EpisodeProgress { actions: self.episode_actions.clone(), evaluated: self.episode_evaluated }),
             },
             config_toml: self.cfg.config().to_toml(),
         })
@@ -371,6 +406,9 @@ impl Run {
         self.wall_offset = sc.wall_s;
         self.learner.rng = Pcg64::from_state(sc.rng.to_state().map_err(bad)?);
         self.method.load_state(&sc.method)?;
+        if let Some(e) = sc.episode {
+            (self.episode_actions, self.episode_evaluated) = (e.actions, e.evaluated);
+        }
         Ok(())
     }
 }
@@ -627,6 +665,31 @@ mod tests {
         assert_eq!(std::fs::read_to_string(d.path().join("keep.txt")).unwrap(), "x");
         let err = resume(d.path(), &mut |_| true).unwrap_err().to_string();
         assert!(err.contains("not a run directory"), "{err}");
+    }
+
+    #[test]
+    fn a_state_saved_mid_episode_resumes_exactly() {
+        // MetaDrive's episodes are long: the state is saved every 40 steps, inside episodes,
+        // and a run killed between two saves ends as the uninterrupted one.
+        for method in [MethodKind::Aim, MethodKind::ThriftyDagger] {
+            let cfg = || {
+                let mut c = TrainConfig::new("MetaDrive-Toy-v0", method);
+                (c.budget, c.eval_every, c.eval_episodes, c.batch_size, c.save_every) = (400, 100, 1, Some(16), 40);
+                c.max_total_steps = Some(300);
+                c.aim.warmup_steps = Some(50);
+                c.thrifty_dagger.warmup_steps = Some(50);
+                c
+            };
+            let a = tempfile::tempdir().unwrap();
+            let full = start(cfg(), &a.path().join("r"), &mut |_| true).unwrap();
+            let dir = a.path().join("cut");
+            assert!(matches!(start(cfg(), &dir, &mut |p| p.total_steps < 130), Err(TrainError::Interrupted)));
+            let saved = state::load(&dir, &["policy".to_string()], 259, 2).unwrap().unwrap();
+            assert_eq!(saved.scalars.acc.total_steps, 120, "{method}: saved on the step schedule");
+            assert!(saved.scalars.episode.is_some(), "{method}: the toy episode is longer than 120 steps");
+            let resumed = resume(&dir, &mut |_| true).unwrap();
+            assert_eq!(Summary { wall_s: 0.0, ..resumed }, Summary { wall_s: 0.0, ..full }, "{method}");
+        }
     }
 
     #[test]
