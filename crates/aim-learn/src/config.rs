@@ -127,10 +127,6 @@ pub struct EnvConfig {
     /// MetaDrive: observe 275 floats (with the 4 nearest vehicles) instead of 259.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub with_others: Option<bool>,
-    /// MetaDrive: build the out-ramp along its road instead of upstream's buggy geometry
-    /// (default false, what the paper measured on; see the README).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub ramp_fix: Option<bool>,
 }
 
 fn default_budget() -> u64 {
@@ -182,7 +178,6 @@ impl EnvConfig {
                 ("env.scenario_seeds", t.scenario_seeds.is_some()),
                 ("env.traffic_density", t.traffic_density.is_some()),
                 ("env.with_others", t.with_others.is_some()),
-                ("env.ramp_fix", t.ramp_fix.is_some()),
             ];
             if let Some((key, _)) = metadrive_only.iter().find(|(_, set)| *set) {
                 return Err(bad(key, format!("a MetaDrive option; `{}` has none", self.id)));
@@ -208,7 +203,7 @@ impl EnvConfig {
             with_others: t.with_others.unwrap_or(false),
             scenario_seeds: t.scenario_seeds,
             traffic_density: t.traffic_density,
-            ramp_fix: t.ramp_fix.unwrap_or(false),
+            ..MakeOptions::default()
         };
         let (train, eval) = (options(t.split), options(t.eval_split));
         Ok((spec, t, train, eval))
