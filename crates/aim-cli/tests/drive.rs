@@ -126,3 +126,34 @@ fn render_draws_a_driving_scenario_and_an_episode() {
     assert!(stderr(&o).contains("steps, return"), "{}", stderr(&o));
     assert!(png.exists());
 }
+
+#[test]
+fn the_ramp_fix_makes_seed_1004_finishable() {
+    // Upstream's out-ramp on seed 1004 lays a continuous line across the road; with --ramp-fix
+    // the ramp runs along the road and the planner arrives.
+    let eval = |extra: &[&str]| {
+        let mut args = vec!["expert", "eval", "--env", "MetaDrive-Safe-v0", "--split", "test", "--seed", "1004", "--expert", "planner", "--episodes", "1", "--json"];
+        args.extend_from_slice(extra);
+        let o = aim(&args);
+        assert!(o.status.success(), "{}", stderr(&o));
+        serde_json::from_str::<serde_json::Value>(&stdout(&o)).unwrap()
+    };
+    let up = eval(&[]);
+    assert_eq!(up["success_rate"], 0.0, "{up}");
+    assert_eq!(up["out_of_road_rate"], 1.0, "{up}");
+    let fixed = eval(&["--ramp-fix"]);
+    assert_eq!(fixed["success_rate"], 1.0, "{fixed}");
+    // Recorded scenarios are upstream's maps.
+    let o = aim(&["expert", "eval", "--env", "MetaDrive-Safe-v0", "--scenarios", fixture(TEST).to_str().unwrap(), "--ramp-fix", "--episodes", "1"]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(stderr(&o).contains("ramp fix"), "{}", stderr(&o));
+    // render takes it too, for MetaDrive only.
+    let dir = tempfile::tempdir().unwrap();
+    let png = dir.path().join("fixed.png");
+    let o = aim(&["render", "--env", "MetaDrive-Safe-v0", "--split", "test", "--seed", "1004", "--ramp-fix", "--out", png.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(png.exists());
+    let o = aim(&["render", "--env", "MiniGrid-FourRooms-v0", "--ramp-fix", "--out", png.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(stderr(&o).contains("--ramp-fix"), "{}", stderr(&o));
+}

@@ -278,3 +278,31 @@ fn walk(dir: &Path) -> Vec<std::path::PathBuf> {
     }
     out
 }
+
+#[test]
+fn more_bad_input_is_refused_before_anything_is_written() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("r");
+    assert!(train("bc", &dir, &[]).status.success());
+    let not_a_dir = tmp.path().join("file");
+    std::fs::write(&not_a_dir, "x").unwrap();
+    let empty = tmp.path().join("empty.json");
+    std::fs::write(&empty, "{}").unwrap();
+    let fresh = tmp.path().join("fresh");
+    let cases: Vec<(Vec<String>, &str)> = vec![
+        (vec!["eval".into(), "--run".into(), dir.display().to_string(), "--seed".into(), u64::MAX.to_string()], "overflow a 64-bit seed"),
+        (vec!["train".into(), "--env".into(), "MiniGrid-MultiRoom-N2-S4-v0".into(), "--method".into(), "bc".into(), "--max-total-steps".into(), "0".into(), "--out".into(), fresh.display().to_string()], "`max_total_steps`: must be at least 1"),
+        (vec!["train".into(), "--env".into(), "MiniGrid-MultiRoom-N2-S4-v0".into(), "--method".into(), "bc".into(), "--budget".into(), u64::MAX.to_string(), "--out".into(), fresh.display().to_string()], "`budget`: 18446744073709551615 is too large"),
+        (vec!["render".into(), "--env".into(), "MiniGrid-MultiRoom-N2-S4-v0".into(), "--seed".into(), "0".into(), "--out".into(), not_a_dir.join("x.png").display().to_string()], "is not a directory"),
+        (vec!["expert".into(), "eval".into(), "--env".into(), "MetaDrive-Safe-v0".into(), "--episodes".into(), "1".into(), "--scenarios".into(), empty.display().to_string()], "holds no scenarios"),
+    ];
+    for (args, needle) in cases {
+        let args: Vec<&str> = args.iter().map(String::as_str).collect();
+        let o = aim(&args);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {}", text(&o.stderr));
+        let e = text(&o.stderr);
+        assert!(e.contains(needle), "{args:?}: {e}");
+        assert_eq!(e.trim().lines().count(), 1, "one line per error: {e}");
+        assert!(!fresh.exists(), "{args:?} wrote a run directory");
+    }
+}

@@ -164,11 +164,17 @@ pub struct MakeOptions {
     /// MetaDrive: traffic density instead of the default (0.05, see `DriveConfig::safe`).
     #[serde(default)]
     pub traffic_density: Option<f64>,
+    /// MetaDrive: build the ramps along their road instead of upstream's geometry, whose
+    /// out-ramp crosses the road unless it heads along +x (`MapConfig::ramp_fix`). Off by
+    /// default: upstream's maps, the paper's. Not with a scenario file (recorded maps are
+    /// upstream's).
+    #[serde(default)]
+    pub ramp_fix: bool,
 }
 
 impl Default for MakeOptions {
     fn default() -> Self {
-        Self { actions: ActionSet::Full, frame_stack: 1, split: None, scenarios: None, with_others: false, scenario_seeds: None, traffic_density: None }
+        Self { actions: ActionSet::Full, frame_stack: 1, split: None, scenarios: None, with_others: false, scenario_seeds: None, traffic_density: None, ramp_fix: false }
     }
 }
 
@@ -184,8 +190,8 @@ pub fn make_with(id: &str, options: &MakeOptions) -> Result<Box<dyn Env>, EnvErr
         Family::MetaDrive(_) => make_metadrive(id, options).map(|e| Box::new(e) as Box<dyn Env>),
         Family::MiniGrid(config) => {
             let bad = |why: String| EnvError::InvalidConfig { what: id.to_string(), why };
-            if options.split.is_some() || options.scenarios.is_some() || options.with_others || options.scenario_seeds.is_some() || options.traffic_density.is_some() {
-                return Err(bad("scenario splits, scenario files and seeds, traffic and the 275-float observation are MetaDrive options".into()));
+            if options.split.is_some() || options.scenarios.is_some() || options.with_others || options.scenario_seeds.is_some() || options.traffic_density.is_some() || options.ramp_fix {
+                return Err(bad("scenario splits, scenario files and seeds, traffic, the ramp fix and the 275-float observation are MetaDrive options".into()));
             }
             let mut env: Box<dyn Env> = Box::new(MiniGrid::new(id, config)?);
             if options.actions == ActionSet::Paper {
@@ -217,6 +223,12 @@ pub fn make_metadrive(id: &str, options: &MakeOptions) -> Result<MetaDrive, EnvE
         }
         Drive::Safe => DriveConfig::safe(options.split.unwrap_or(Split::Train)),
     };
+    if options.ramp_fix {
+        if let Some(path) = &options.scenarios {
+            return Err(bad(format!("the ramp fix changes the maps, and the scenario file `{path}` holds upstream's: give the ramp fix or a scenario file, not both")));
+        }
+        cfg.map.ramp_fix = true;
+    }
     if let Some(path) = &options.scenarios {
         let text = std::fs::read_to_string(path).map_err(|e| bad(format!("cannot read scenario file `{path}`: {e}")))?;
         let map = load_scenarios(&text).map_err(|e| bad(format!("scenario file `{path}`: {e}")))?;

@@ -19,7 +19,11 @@ struct Summary {
 }
 
 fn evaluate(split: Split) -> (Summary, Vec<EpisodeReport>) {
-    let mut env = MetaDrive::new("MetaDrive-Safe-v0", DriveConfig::safe(split)).unwrap();
+    evaluate_with(DriveConfig::safe(split), split)
+}
+
+fn evaluate_with(cfg: DriveConfig, split: Split) -> (Summary, Vec<EpisodeReport>) {
+    let mut env = MetaDrive::new("MetaDrive-Safe-v0", cfg).unwrap();
     let mut planner = Planner::default();
     let (start, n) = split.range();
     let reps: Vec<EpisodeReport> = (start..start + n)
@@ -60,7 +64,8 @@ fn print(split: Split, s: &Summary, reps: &[EpisodeReport]) {
 /// Success over the maps whose route no continuous line cuts (see `Planner::route_cuts`):
 /// MetaDrive's out-ramps off roads not heading along +x lay a deceleration lane across the road
 /// whose continuous line ends every episode that reaches it (8 of the 50 test maps, 7 of the 50
-/// training maps), so at most 42/50 and 43/50 can succeed.
+/// training maps), so at most 42/50 and 43/50 can succeed. With the ramp fix no route is cut
+/// (`planner_solves_the_test_maps_with_the_ramp_fix`).
 fn solvable_success(reps: &[EpisodeReport]) -> (usize, usize) {
     let solvable: Vec<&EpisodeReport> = reps.iter().filter(|r| !r.route_cut).collect();
     (
@@ -92,6 +97,21 @@ fn planner_solves_the_training_maps() {
         ok as f64 >= 0.95 * n as f64,
         "success {ok}/{n} on the solvable training maps"
     );
+}
+
+/// With the ramp fix (`MapConfig::ramp_fix`: the out-ramps along their road) no line cuts a
+/// route and every test map is finishable.
+#[test]
+fn planner_solves_the_test_maps_with_the_ramp_fix() {
+    let mut cfg = DriveConfig::safe(Split::Test);
+    cfg.map.ramp_fix = true;
+    let (s, reps) = evaluate_with(cfg, Split::Test);
+    print(Split::Test, &s, &reps);
+    let cut: Vec<u64> = reps.iter().filter(|r| r.route_cut).map(|r| r.seed).collect();
+    assert!(cut.is_empty(), "routes cut with the ramp fix: {cut:?}");
+    let ok = reps.iter().filter(|r| r.success).count();
+    println!("Test with the ramp fix: {ok}/{} succeed", reps.len());
+    assert!(ok >= 47, "success {ok}/50 on the test maps with the ramp fix");
 }
 
 #[test]

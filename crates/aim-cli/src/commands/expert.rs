@@ -41,6 +41,10 @@ pub struct EvalArgs {
     /// MetaDrive: traffic density (vehicles per 10 m of lane; default 0.05, the recorded one).
     #[arg(long)]
     traffic_density: Option<f64>,
+    /// MetaDrive: build the ramps along their road, not upstream's out-ramp that crosses the
+    /// road unless it heads along +x (changes the maps; not with --scenarios).
+    #[arg(long)]
+    ramp_fix: bool,
     /// Seed of the expert's own draws (`ppo-sampled`).
     #[arg(long, default_value_t = 0)]
     expert_seed: u64,
@@ -150,6 +154,7 @@ pub fn run(cmd: Command) -> anyhow::Result<ExitCode> {
         scenarios: args.scenarios.clone(),
         scenario_seeds: args.scenario_seeds,
         traffic_density: args.traffic_density,
+        ramp_fix: args.ramp_fix,
         ..MakeOptions::default()
     };
     // A MetaDrive split runs its own scenarios in order unless a seed is given.

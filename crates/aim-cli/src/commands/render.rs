@@ -30,6 +30,10 @@ pub struct Args {
     /// MetaDrive: the scenario split (train or test); the seed selects a scenario of it.
     #[arg(long)]
     split: Option<aim_envs::metadrive::env::Split>,
+    /// MetaDrive: build the ramps along their road, not upstream's out-ramp that crosses the
+    /// road unless it heads along +x (changes the maps).
+    #[arg(long)]
+    ramp_fix: bool,
     /// MetaDrive: drive one episode with this expert (ppo, ppo-sampled, planner) and draw its
     /// trajectory on the map (needs --episode).
     #[arg(long, requires = "episode")]
@@ -51,8 +55,8 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     if aim_envs::spec(&args.env)?.is_metadrive() {
         return run_metadrive(&args);
     }
-    if args.split.is_some() || args.expert.is_some() {
-        anyhow::bail!("--split and --expert are MetaDrive options; `{}` is not a MetaDrive id", args.env);
+    if args.split.is_some() || args.expert.is_some() || args.ramp_fix {
+        anyhow::bail!("--split, --expert and --ramp-fix are MetaDrive options; `{}` is not a MetaDrive id", args.env);
     }
     let mut env = super::make_env(&args.env)?;
     env.reset(Some(args.seed));
@@ -79,7 +83,7 @@ fn run_metadrive(args: &Args) -> anyhow::Result<ExitCode> {
     if !(args.scale.is_finite() && args.scale > 0.0 && args.scale <= 64.0) {
         anyhow::bail!("--scale {}: expected pixels per metre in (0, 64]", args.scale);
     }
-    let options = aim_envs::registry::MakeOptions { split: args.split, ..Default::default() };
+    let options = aim_envs::registry::MakeOptions { split: args.split, ramp_fix: args.ramp_fix, ..Default::default() };
     let mut env = aim_envs::make_with(&args.env, &options)?;
     let (mut obs, _) = env.reset(Some(args.seed));
     let mut trajectory = Vec::new();

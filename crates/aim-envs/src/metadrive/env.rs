@@ -175,6 +175,9 @@ impl DriveConfig {
         if self.horizon == 0 {
             return bad("horizon must be at least 1");
         }
+        if self.map.ramp_fix && matches!(self.source, ScenarioSource::Recorded(_)) {
+            return bad("the ramp fix changes the maps, and recorded scenarios are upstream's maps: use generated scenarios with the ramp fix, or no ramp fix with a scenario file");
+        }
         Ok(())
     }
 }

@@ -84,6 +84,13 @@ pub struct MapConfig {
     pub lane_width: f64,
     /// Length of the first block (m), `exit_length`.
     pub exit_length: f64,
+    /// Build the ramps' merge tapers along their road (not upstream's: see
+    /// [`Block::set_ramp_fix`]). False, the default, is upstream's geometry, the one the
+    /// recorded fixtures and the paper's numbers have. The generator's overlap tests see the
+    /// fixed lanes, so a block can fit on a different try (of the 100 benchmark maps only seed
+    /// 1004's out-ramp, which took upstream three tries, gets other parameters), and traffic
+    /// and accidents, drawn per lane, may differ where the ramp's lanes do.
+    pub ramp_fix: bool,
 }
 
 impl Default for MapConfig {
@@ -94,6 +101,7 @@ impl Default for MapConfig {
             lane_num: 3,
             lane_width: 3.5,
             exit_length: 50.0,
+            ramp_fix: false,
         }
     }
 }
@@ -234,6 +242,7 @@ impl Map {
                         .ok_or_else(|| MapError::Generation("block without sockets".into()))?;
                     let block_seed = rng.randint(0, 10_000) as u64;
                     let mut block = Block::new(block_type, blocks.len(), socket, block_seed);
+                    block.set_ramp_fix(config.ramp_fix);
                     let ok = block.construct(&mut global);
                     blocks.push(block);
                     step = if ok { Step::Forward } else { Step::Destruct };
@@ -313,6 +322,7 @@ impl Map {
                 .take_socket(si)
                 .ok_or_else(|| MapError::Format("missing socket".into()))?;
             let mut b = Block::with_params(spec.block_type, i, socket, spec.params.clone());
+            b.set_ramp_fix(config.ramp_fix);
             b.build(&mut global, false);
             blocks.push(b);
         }

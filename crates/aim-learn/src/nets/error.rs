@@ -6,13 +6,12 @@ use std::path::PathBuf;
 #[derive(Debug, thiserror::Error)]
 pub enum NetError {
     /// The file could not be read or written (missing file included).
-    #[error("cannot access weights file {path}: {source}")]
+    #[error("cannot access weights file {path}: {error}")]
     Io {
         /// The file.
         path: PathBuf,
-        /// The underlying error.
-        #[source]
-        source: std::io::Error,
+        /// The underlying error (in the message, not a separate cause: printed once).
+        error: std::io::Error,
     },
     /// The bytes are not a valid safetensors file.
     #[error("malformed safetensors file {path}: {reason}")]

@@ -126,7 +126,7 @@ impl ParamSet {
     /// Writes the safetensors file.
     pub fn save(&self, path: &Path) -> Result<(), NetError> {
         std::fs::write(path, self.to_safetensors())
-            .map_err(|source| NetError::Io { path: path.to_path_buf(), source })
+            .map_err(|error| NetError::Io { path: path.to_path_buf(), error })
     }
 
     /// Reads values from safetensors bytes into this set, which fixes the names and shapes.
@@ -179,7 +179,7 @@ impl ParamSet {
     /// Reads the safetensors file into this set (see [`ParamSet::load_safetensors`]).
     pub fn load(&mut self, path: &Path) -> Result<(), NetError> {
         let bytes = std::fs::read(path)
-            .map_err(|source| NetError::Io { path: path.to_path_buf(), source })?;
+            .map_err(|error| NetError::Io { path: path.to_path_buf(), error })?;
         self.load_safetensors(&bytes, path)
     }
 }

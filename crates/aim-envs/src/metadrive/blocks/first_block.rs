@@ -50,6 +50,7 @@ impl Block {
             network: ctx.net,
             respawn_roads: vec![other],
             extra_spawn_roads: Vec::new(),
+            ramp_fix: false,
             rng: RandomState::new(0),
             trials: 0,
             part_idx: 0,

@@ -207,6 +207,8 @@ pub struct Block {
     pub respawn_roads: Vec<RoadId>,
     /// Roundabout only: the inner ring roads that also take traffic (`intermediate_spawn_places`).
     pub extra_spawn_roads: Vec<RoadId>,
+    /// Ramps (`r`, `R`) only: lay the merge taper along the road (see [`Block::set_ramp_fix`]).
+    ramp_fix: bool,
     rng: RandomState,
     trials: u32,
     part_idx: usize,
@@ -228,6 +230,7 @@ impl Block {
             network: RoadNetwork::new(),
             respawn_roads: Vec::new(),
             extra_spawn_roads: Vec::new(),
+            ramp_fix: false,
             rng: RandomState::from_metadrive_seed(seed),
             trials: 0,
             part_idx: 0,
@@ -247,6 +250,26 @@ impl Block {
         let mut b = Block::new(block_type, index, pre_socket, 0);
         b.params = params;
         b
+    }
+
+    /// Builds the ramps' merge tapers along their road instead of upstream's world +x (takes
+    /// effect at the next [`Block::construct`] or [`Block::build`]; other blocks ignore it).
+    ///
+    /// Upstream's `create_extension` (`component/pgblock/create_pg_block_utils.py`, line 29,
+    /// `extension_end = start_position + [extension_lane_length, 0.0]`) ends the taper
+    /// `extension_lane_length` metres along world +x whatever the road's heading. The out-ramp
+    /// then lays its decoration lane, and the deceleration lane that starts at its end, across
+    /// the road, and the exit ramp continues from that deceleration lane; the in-ramp lays its
+    /// decoration lane from the acceleration lane's end along +x. With the fix both end
+    /// `extension_lane_length` metres along the lane they attach to, which is what upstream
+    /// builds when the road heads exactly along +x.
+    pub fn set_ramp_fix(&mut self, on: bool) {
+        self.ramp_fix = on;
+    }
+
+    /// Whether the ramps' merge tapers are built along their road ([`Block::set_ramp_fix`]).
+    pub fn ramp_fix(&self) -> bool {
+        self.ramp_fix
     }
 
     /// Number of construction attempts so far (`number_of_sample_trial`).

@@ -11,6 +11,14 @@
 //!   straight of [`CONNECT`], which leave from (or arrive at) the speed-change lane, an extra
 //!   rightmost lane of the acceleration (deceleration) road; a decoration lane is where the
 //!   speed-change lane narrows in (widens out).
+//!
+//! Upstream's bug, reproduced by default: `create_extension` (`create_pg_block_utils.py` line 29)
+//! ends the decoration lane `extension_length` metres along world +x, not along the road. Unless
+//! the road heads exactly along +x, the out-ramp's decoration lane (its right line continuous)
+//! and the deceleration lane, which starts where the decoration lane ends, run diagonally across
+//! the main road, and the exit ramp, which continues from the deceleration lane, leaves at an
+//! angle; the in-ramp's decoration lane points along +x from the acceleration lane's end. With
+//! [`Block::set_ramp_fix`] both are laid along the lane they attach to.
 
 use super::road_builder::{create_bend_straight, extend_straight_lane, Ctx, Style};
 use super::Block;
@@ -167,10 +175,16 @@ impl Block {
             Ramp::Out => {
                 // The deceleration lane widens out of the main road, then right and left away.
                 let start = beside_lane.position(0.0, w);
+                let end = if self.ramp_fix {
+                    beside_lane.position(extension_length, w)
+                } else {
+                    // Upstream's `create_extension`: along world +x, whatever the road's heading.
+                    [start[0] + extension_length, start[1]]
+                };
                 let merge = Lane::extending(
                     ExtensionDirection::Extend,
                     start,
-                    [start[0] + extension_length, start[1]],
+                    end,
                     w,
                     [LineType::None, LineType::Continuous],
                 );
@@ -206,11 +220,18 @@ impl Block {
         }
         if ramp == Ramp::In {
             // The acceleration lane narrows into the main road.
-            let start = chain[4].1.end();
+            let acc_lane = &chain[4].1;
+            let start = acc_lane.end();
+            let end = if self.ramp_fix {
+                acc_lane.position(acc_lane.length() + extension_length, 0.0)
+            } else {
+                // Upstream's `create_extension`: along world +x, whatever the road's heading.
+                [start[0] + extension_length, start[1]]
+            };
             let merge = Lane::extending(
                 ExtensionDirection::Shrink,
                 start,
-                [start[0] + extension_length, start[1]],
+                end,
                 w,
                 [LineType::None, LineType::Continuous],
             );
