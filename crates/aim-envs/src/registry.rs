@@ -232,6 +232,9 @@ pub fn make_metadrive(id: &str, options: &MakeOptions) -> Result<MetaDrive, EnvE
     if let Some(path) = &options.scenarios {
         let text = std::fs::read_to_string(path).map_err(|e| bad(format!("cannot read scenario file `{path}`: {e}")))?;
         let map = load_scenarios(&text).map_err(|e| bad(format!("scenario file `{path}`: {e}")))?;
+        if map.is_empty() {
+            return Err(bad(format!("scenario file `{path}` holds no scenarios (expected an object keyed by seed)")));
+        }
         cfg.source = ScenarioSource::Recorded(std::sync::Arc::new(map));
     }
     if options.with_others {
