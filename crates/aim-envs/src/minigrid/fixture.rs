@@ -157,8 +157,10 @@ pub fn check_text(text: &str) -> Result<(), Failure> {
         }
         steps.push(step);
     }
-    // A recording cut short (at a line boundary) is not a pass: the reset line lists every action.
-    if steps.len() != reset.actions.len() {
+    // A recording cut short (at a line boundary) is not a pass: it holds every listed action,
+    // or ends where its episode ends (a random policy's list runs past the time limit).
+    let ended = steps.last().is_some_and(|s| s.terminated || s.truncated);
+    if steps.len() > reset.actions.len() || (steps.len() < reset.actions.len() && !ended) {
         return Err(Failure::Malformed { line: steps.len() + 2, why: format!("truncated: {} step lines for the {} recorded actions", steps.len(), reset.actions.len()) });
     }
     let recorded: Vec<usize> = steps.iter().map(|s| s.action).collect();
