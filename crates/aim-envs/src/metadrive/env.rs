@@ -6,8 +6,12 @@
 //! 2. traffic moves (IDM, lane changes; parked groups start when the ego enters their trigger
 //!    road, [`super::traffic`]);
 //! 3. contacts: vehicles are solid (overlaps are pushed apart, `crash_vehicle`); static objects
-//!    are passed through and charged every overlapping step (`crash_object`);
-//! 4. localisation and route progress ([`super::navigation`]);
+//!    are passed through and charged every step the ego's collision body touches them
+//!    (`crash_object`), the body being one physics step ahead of the reported pose and touching
+//!    as Bullet's contact test does ([`super::bullet`]);
+//! 4. localisation and route progress ([`super::navigation`]); out_of_road when off every lane
+//!    surface or when the collision body touches a continuous line (the ramps' decoration lanes'
+//!    lines included);
 //! 5. reward, cost, termination (arrive_dest or out_of_road), truncation at the horizon;
 //! 6. the observation: 259 floats (or 275 with the 4 nearest vehicles), [`observation`].
 //!
@@ -412,7 +416,14 @@ impl MetaDrive {
         self.state_obs(&mut out[..19]);
         self.gather_obstacles();
         let st = self.ego.state().clone();
-        self.lidar.scan_detect(Vec2::from(st.position), st.heading, &self.obstacles, Some(EGO_ID), &mut self.scan, &mut self.detections);
+        // Every vehicle is spawned at reset (traffic in Trigger mode, broken-down cars); in the
+        // first physics steps a tall one is still above the rays (`bullet`).
+        let physics_steps = self.steps * super::vehicle::SUBSTEPS;
+        let in_ray_plane = |o: &Obstacle| match o.kind {
+            ObstacleKind::Vehicle(class) => super::bullet::lidar_reaches_spawned_vehicle(class.height(), physics_steps),
+            _ => true,
+        };
+        self.lidar.scan_detect_where(Vec2::from(st.position), st.heading, &self.obstacles, Some(EGO_ID), &mut self.scan, &mut self.detections, in_ray_plane);
         out[19..].copy_from_slice(&self.scan);
         self.last_obs = out;
         self.last_others.clear();
@@ -487,9 +498,31 @@ impl MetaDrive {
         crashed
     }
 
-    fn touches_static_object(&self) -> bool {
-        let b = super::geometry::Shape::Box(self.ego_box());
-        self.statics.iter().any(|o| b.overlaps(&o.shape))
+    /// The ego's collision body: its footprint at [`Vehicle::collision_pose`], one physics step
+    /// ahead of the reported pose, which is what MetaDrive's contact tests see ([`bullet`]).
+    ///
+    /// [`bullet`]: super::bullet
+    pub fn ego_collision_box(&self) -> OrientedBox {
+        let (c, h) = self.ego.collision_pose();
+        let p = self.ego.params();
+        OrientedBox::new(Vec2::from(c), h, p.length, p.width)
+    }
+
+    /// `crash_object`: whether `contactTest` on the chassis names a static object: a barrier it
+    /// overlaps (box against box), a cone or warning triangle within Bullet's contact distance
+    /// ([`super::bullet::chassis_touches_cylinder`]).
+    fn touches_static_object(&self, scen: &Scenario) -> bool {
+        use super::accidents::StaticKind;
+        use super::bullet::{chassis_angular_motion_disc, chassis_touches_cylinder, CONE, WARNING};
+        use super::geometry::Shape;
+        let body = self.ego_collision_box();
+        let p = self.ego.params();
+        let disc = chassis_angular_motion_disc(p.length, p.width, VehicleClass::Default.height());
+        scen.accidents.objects.iter().any(|o| match o.kind {
+            StaticKind::Cone => chassis_touches_cylinder(&body, disc, &CONE, Vec2::from(o.position), o.heading),
+            StaticKind::Warning => chassis_touches_cylinder(&body, disc, &WARNING, Vec2::from(o.position), o.heading),
+            StaticKind::Barrier => Shape::Box(body).overlaps(&o.shape),
+        })
     }
 
     /// Whether the ego has arrived: within +-5 m of the final lane's end, laterally on the last
@@ -540,8 +573,11 @@ pub fn build_scenario(cfg: &DriveConfig, seed: u64) -> Result<Scenario, EnvError
     let ego_forces = match (map.ego.max_engine_force, map.ego.max_brake_force) {
         (Some(fe), Some(fb)) => (fe, fb),
         _ => {
-            let u = RandomState::from_metadrive_seed(seed.wrapping_add(0x5eed)).random_sample();
-            (750.0 + 100.0 * u, 80.0 + 100.0 * u)
+            // The ego's random seed comes from the engine's generator after the accident objects'
+            // (upstream's spawn order), its forces from that seed as any vehicle's.
+            let (_, ego_seed) = super::traffic::engine_generator_after_ego(seed, accidents.len());
+            let p = super::traffic::sampled_vehicle_params(VehicleClass::Default, ego_seed);
+            (p.max_engine_force, p.max_brake_force)
         }
     };
     let table = LaneTable::new(&map);
@@ -649,6 +685,21 @@ impl MetaDrive {
         self.step_inner(action, Some(pose))
     }
 
+    /// Puts the ego at a recorded pose. The recording holds the pose and velocity after the step;
+    /// the collision body leads the pose by one physics step at the velocity and yaw rate that
+    /// step integrated with ([`super::bullet`]), which it does not hold: the velocity is the
+    /// recorded one less a fifth of its change over the step (one physics step's worth), the yaw
+    /// rate the mean over the step.
+    fn place_ego(&mut self, p: &EgoPose, before: &super::vehicle::VehicleState) {
+        use super::vehicle::{STEP_DT, SUBSTEPS};
+        let yaw_rate = super::lane::wrap_to_pi(p.heading - before.heading) / STEP_DT;
+        let k = 1.0 / SUBSTEPS as f64;
+        let v_int = [p.velocity[0] - (p.velocity[0] - before.velocity[0]) * k, p.velocity[1] - (p.velocity[1] - before.velocity[1]) * k];
+        self.ego.set_pose(p.position, p.heading);
+        self.ego.set_velocity(p.velocity, Some(yaw_rate));
+        self.ego.set_integration_velocity(v_int, yaw_rate);
+    }
+
     fn step_inner(&mut self, a: [f64; 2], pose: Option<EgoPose>) -> Result<Step, EnvError> {
         let Some(scen) = self.scen.clone() else {
             return Err(EnvError::InvalidConfig { what: self.id.clone(), why: "step before reset".into() });
@@ -660,8 +711,7 @@ impl MetaDrive {
         // 1. the ego.
         self.ego.step(a);
         if let Some(p) = pose {
-            self.ego.set_pose(p.position, p.heading);
-            self.ego.set_velocity(p.velocity, None);
+            self.place_ego(&p, &st0);
         }
         // 2. traffic.
         {
@@ -672,13 +722,18 @@ impl MetaDrive {
         }
         // 3. contacts.
         let crash_vehicle = self.resolve_vehicle_contacts();
-        let crash_object = self.touches_static_object();
+        if let Some(p) = pose {
+            // The recorded pose is where the ego ended up, contacts included: keep it there (the
+            // vehicles it touched are still pushed).
+            self.place_ego(&p, &st0);
+        }
+        let crash_object = self.touches_static_object(&scen);
         // 4. localisation.
         let st = self.ego.state().clone();
         let nav = self.nav.as_mut().expect("navigation after reset");
         nav.update(&scen.table, st.position, st.heading_dir());
         let nav = self.nav.as_ref().expect("navigation after reset");
-        let out_of_road = !nav.on_lane || scen.table.touches_prohibited_line(&self.ego_box());
+        let out_of_road = !nav.on_lane || scen.table.touches_prohibited_line(&self.ego_collision_box());
         let arrive_dest = self.arrived(&scen, nav);
         // 5. reward and cost.
         let t = &scen.table;

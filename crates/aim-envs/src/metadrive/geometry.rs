@@ -2,8 +2,10 @@
 //!
 //! Frame: MetaDrive's world frame, x forward, y left, angles in radians anticlockwise from +x.
 //! Everything here is 2-D: upstream's lidar casts horizontal rays at 1.2 m above the ground and
-//! every object it can see spans that height, so a footprint (the object's outline seen from above)
-//! decides what a ray hits; collisions between footprints stand for Bullet's contact tests.
+//! every object it can see spans that height (but for a tall vehicle still dropping after its
+//! spawn, see [`super::bullet`]), so a footprint (the object's outline seen from above) decides
+//! what a ray hits; collisions between footprints stand for Bullet's contact tests, whose
+//! margins and thresholds [`super::bullet`] adds.
 //!
 //! Footprints, from `metadrive-simulator` 0.4.3:
 //! - vehicles (`component/vehicle/vehicle_type.py`): a box, length along the heading

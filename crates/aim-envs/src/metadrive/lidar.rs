@@ -9,7 +9,11 @@
 //! itself; a ray whose start lies inside an object does not see that object (Bullet's ray test
 //! ignores a convex shape that contains the ray's start). Upstream first masks out rays that cannot
 //! reach any object near the ego (`_get_lidar_mask`); its mask is conservative, so it changes
-//! nothing but the cost. No noise.
+//! nothing but the cost. No noise. Everything spans the rays' height, except a tall vehicle in its
+//! first physics steps: vehicles are spawned with the bottom of their chassis at half their height
+//! and drop, so the rays pass under an XL vehicle (2.8 m) at reset and after the first step
+//! ([`Lidar::scan_where`], [`super::bullet::lidar_reaches_spawned_vehicle`]); it is still in the
+//! broad-phase set.
 //!
 //! The "detected objects" that upstream returns beside the cloud points, from which
 //! `get_surrounding_vehicles_info` picks the expert's 4 nearest vehicles, are not the objects hit
@@ -176,12 +180,27 @@ impl Lidar {
         exclude: Option<ObstacleId>,
         out: &mut [f32],
     ) {
+        self.scan_where(origin, heading, obstacles, exclude, out, |_| true);
+    }
+
+    /// [`Lidar::scan`] against only the obstacles for which `in_ray_plane` holds (the others
+    /// stand clear of the rays' height: a tall vehicle still dropping to the ground after its
+    /// spawn).
+    pub fn scan_where(
+        &self,
+        origin: Vec2,
+        heading: f64,
+        obstacles: &[Obstacle],
+        exclude: Option<ObstacleId>,
+        out: &mut [f32],
+        in_ray_plane: impl Fn(&Obstacle) -> bool,
+    ) {
         assert_eq!(out.len(), self.num_rays, "one output value per ray");
         out.fill(1.0);
         let (s, c) = heading.sin_cos();
         let inv_range = 1.0 / self.range;
         for ob in obstacles {
-            if Some(ob.id) == exclude {
+            if Some(ob.id) == exclude || !in_ray_plane(ob) {
                 continue;
             }
             if let Some(local) = self.prepare(origin, c, s, ob) {
@@ -210,7 +229,24 @@ impl Lidar {
         out: &mut [f32],
         detected: &mut Vec<Detection>,
     ) {
-        self.scan(origin, heading, obstacles, exclude, out);
+        self.scan_detect_where(origin, heading, obstacles, exclude, out, detected, |_| true);
+    }
+
+    /// [`Lidar::scan_detect`] whose rays see only the obstacles for which `in_ray_plane` holds
+    /// ([`Lidar::scan_where`]); the broad-phase set holds every vehicle in range (upstream's
+    /// detector cylinder is 5 m tall).
+    #[allow(clippy::too_many_arguments)]
+    pub fn scan_detect_where(
+        &self,
+        origin: Vec2,
+        heading: f64,
+        obstacles: &[Obstacle],
+        exclude: Option<ObstacleId>,
+        out: &mut [f32],
+        detected: &mut Vec<Detection>,
+        in_ray_plane: impl Fn(&Obstacle) -> bool,
+    ) {
+        self.scan_where(origin, heading, obstacles, exclude, out, &in_ray_plane);
         detected.clear();
         let (s, c) = heading.sin_cos();
         let inv_range = 1.0 / self.range;
@@ -225,7 +261,9 @@ impl Lidar {
                 continue;
             }
             let mut ray_distance: Option<f64> = None;
-            if let Some(local) = self.prepare(origin, c, s, ob) {
+            if !in_ray_plane(ob) {
+                // not hit by any ray, still in the broad phase
+            } else if let Some(local) = self.prepare(origin, c, s, ob) {
                 self.for_each_hit(&local, |i, t| {
                     // This vehicle is the closest object along ray i when its hit is the recorded
                     // value (ties at the same f32 distance are vanishingly rare).

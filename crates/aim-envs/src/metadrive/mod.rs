@@ -10,6 +10,9 @@
 //! - `fixture_json`: the readers of the fixture JSON that maps, accidents and traffic load from.
 //! - [`vehicle`]: vehicle dynamics at 0.1 s per step, calibrated to MetaDrive's Bullet behaviour.
 //! - [`geometry`] and [`lidar`]: footprints, overlaps, and the 240-ray lidar.
+//! - [`bullet`]: what MetaDrive's Bullet contact and ray tests see (the collision body one physics
+//!   step ahead of the reported pose, margins, contact thresholds), for out_of_road, crash_object
+//!   and lane localisation.
 //! - [`traffic`] and [`accidents`]: IDM traffic in Trigger mode, accident scenes.
 //! - [`navigation`]: localisation, checkpoints, route completion.
 //! - [`observation`]: the 259- and 275-float observation layouts (`LidarStateObservation`).
@@ -18,6 +21,7 @@
 
 pub mod accidents;
 pub mod blocks;
+pub mod bullet;
 pub mod env;
 mod fixture_json;
 pub mod geometry;

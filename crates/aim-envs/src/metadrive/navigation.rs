@@ -5,8 +5,9 @@
 //! The per-step work runs on a flat [`LaneTable`] (every lane with its bounding box), built once
 //! per map, so localisation costs a handful of bounding-box tests and a few lane projections.
 
+use super::bullet::{in_map_region, LANE_SURFACE_REACH};
 use super::geometry::{OrientedBox, Vec2};
-use super::lane::Lane;
+use super::lane::{Lane, LaneKind};
 use super::map::Map;
 use super::network::{LaneIndex, RoadId, DECORATION_START};
 
@@ -21,8 +22,9 @@ pub const CURVE_RADIUS_MAX: f64 = 60.0;
 /// `BlockParameterSpace.CURVE` angle maximum, the normaliser of obs entries 13 and 18 (deg).
 pub const CURVE_ANGLE_MAX_DEG: f64 = 135.0;
 /// Bullet's default collision margin of convex shapes (m).
-pub const BULLET_MARGIN: f64 = 0.04;
-/// Arc lane surfaces extend this far past their ends (`POLYGON_SAMPLE_RATE`, m).
+pub const BULLET_MARGIN: f64 = super::bullet::COLLISION_MARGIN;
+/// Lane polygons are sampled every metre, and arc polygons extend this far past their ends along
+/// the end tangents (`POLYGON_SAMPLE_RATE`, m).
 const ARC_SURFACE_EXTENSION: f64 = 1.0;
 
 /// One lane of the map with its identity and a bounding box of its surface.
@@ -38,23 +40,46 @@ pub struct LaneEntry {
     pub lane: Lane,
     /// Axis-aligned bounds `[xmin, ymin, xmax, ymax]` of the surface plus one lane width.
     bounds: [f64; 4],
+    /// The lane body of an arc or an extending lane: the convex hull of its polygon
+    /// (anticlockwise); `None` for straight lanes, whose hull is their rectangle.
+    hull: Option<Vec<Vec2>>,
 }
 
 impl LaneEntry {
-    /// Whether `p` lies on the lane surface (the body MetaDrive's ray localisation hits): within
-    /// half a width laterally, and longitudinally on the lane (arcs extend 1 m past each end).
+    fn new(index: LaneIndex, road: usize, slot: usize, lane: &Lane) -> LaneEntry {
+        let hull = match lane.kind() {
+            LaneKind::Straight => None,
+            LaneKind::Circular | LaneKind::Extending(_) => Some(convex_hull(lane_polygon(lane))),
+        };
+        let mut bounds = lane_bounds(lane);
+        if let Some(h) = &hull {
+            for p in h {
+                bounds[0] = bounds[0].min(p.x - 1.0);
+                bounds[1] = bounds[1].min(p.y - 1.0);
+                bounds[2] = bounds[2].max(p.x + 1.0);
+                bounds[3] = bounds[3].max(p.y + 1.0);
+            }
+        }
+        LaneEntry { index, road, slot, lane: lane.clone(), bounds, hull }
+    }
+
+    /// Whether `p` lies on the lane surface, the body MetaDrive's ray localisation hits
+    /// (`_construct_lane`): a `BulletConvexHullShape` of the lane's polygon (`lane.polygon`,
+    /// sampled every metre while `s < length + 1`, so to `ceil(length)`; arcs add 1 m along the
+    /// end tangents), which a ray sees [`LANE_SURFACE_REACH`] beyond it (its 0.04 m margin, and
+    /// the ray test's 0.01 m). On an arc the hull also covers the inside of the bend up to the
+    /// chord.
     pub fn surface_contains(&self, p: [f64; 2]) -> bool {
         if !self.in_bounds(p, 0.0) {
             return false;
         }
+        let m = LANE_SURFACE_REACH;
+        if let Some(h) = &self.hull {
+            return convex_contains(h, Vec2::from(p), m);
+        }
         let (s, lat) = self.lane.local_coordinates(p);
-        // The polygon samples s = 0, 1, 2, ... while s < length + 1 (so it reaches ceil(length));
-        // arcs add 1 m along the tangent at both ends.
         let l = self.lane.length();
-        // Bullet's convex shapes carry a 0.04 m collision margin, which the ray test sees.
-        let (lo, hi) = if self.lane.is_circular() { (-ARC_SURFACE_EXTENSION, l.ceil() + ARC_SURFACE_EXTENSION) } else { (0.0, l.ceil()) };
-        let m = BULLET_MARGIN;
-        s >= lo - m && s <= hi + m && lat.abs() <= self.lane.width_at(s.clamp(0.0, l)) / 2.0 + m
+        s >= -m && s <= l.ceil() + m && lat.abs() <= self.lane.width / 2.0 + m
     }
 
     /// Whether `p` lies within the bounding box grown by `margin`.
@@ -64,6 +89,79 @@ impl LaneEntry {
     }
 }
 
+/// `lane.polygon` of an arc or an extending lane, as upstream builds it (the point order does not
+/// matter for its convex hull).
+fn lane_polygon(lane: &Lane) -> Vec<Vec2> {
+    let l = lane.length();
+    // np.arange(0, length + 1, 1)
+    let n = (l + 1.0).ceil().max(1.0) as usize;
+    let longs: Vec<f64> = (0..n).map(|i| i as f64).collect();
+    let last = *longs.last().unwrap_or(&0.0);
+    let mut out = Vec::with_capacity(2 * n + 4);
+    match lane.kind() {
+        LaneKind::Circular => {
+            let sd = Vec2::from(lane.direction_at(0.0));
+            let ed = Vec2::from(lane.direction_at(l));
+            let w = lane.width;
+            for lat in [w / 2.0, -w / 2.0] {
+                for &s in &longs {
+                    out.push(Vec2::from(lane.position(s, lat)));
+                }
+                out.push(Vec2::from(lane.position(0.0, lat)) - sd * ARC_SURFACE_EXTENSION);
+                out.push(Vec2::from(lane.position(last, lat)) + ed * ARC_SURFACE_EXTENSION);
+            }
+        }
+        _ => {
+            let w = lane.width;
+            for &s in &longs {
+                out.push(Vec2::from(lane.position(s, -w / 2.0)));
+                out.push(Vec2::from(lane.position(s, lane.width_at(s) - w / 2.0)));
+            }
+        }
+    }
+    out
+}
+
+/// The convex hull of `pts`, anticlockwise (Andrew's monotone chain).
+fn convex_hull(mut pts: Vec<Vec2>) -> Vec<Vec2> {
+    pts.sort_by(|a, b| a.x.total_cmp(&b.x).then(a.y.total_cmp(&b.y)));
+    pts.dedup();
+    if pts.len() < 3 {
+        return pts;
+    }
+    let mut hull: Vec<Vec2> = Vec::with_capacity(pts.len() + 1);
+    for pass in 0..2 {
+        let start = hull.len();
+        let iter: Box<dyn Iterator<Item = &Vec2>> = if pass == 0 { Box::new(pts.iter()) } else { Box::new(pts.iter().rev()) };
+        for &p in iter {
+            while hull.len() >= start + 2 && (hull[hull.len() - 1] - hull[hull.len() - 2]).cross(p - hull[hull.len() - 2]) <= 0.0 {
+                hull.pop();
+            }
+            hull.push(p);
+        }
+        hull.pop();
+    }
+    hull
+}
+
+/// Whether `p` lies in the convex polygon `hull` (anticlockwise) or within `margin` of it.
+fn convex_contains(hull: &[Vec2], p: Vec2, margin: f64) -> bool {
+    let n = hull.len();
+    let mut inside = true;
+    let mut best = f64::INFINITY;
+    for i in 0..n {
+        let a = hull[i];
+        let b = hull[(i + 1) % n];
+        let e = b - a;
+        if e.cross(p - a) < 0.0 {
+            inside = false;
+        }
+        let t = ((p - a).dot(e) / e.norm_sq().max(1e-300)).clamp(0.0, 1.0);
+        best = best.min((p - (a + e * t)).norm());
+    }
+    inside || best <= margin
+}
+
 /// Every lane of a map, flat, with the roads as index ranges.
 #[derive(Clone, Debug)]
 pub struct LaneTable {
@@ -71,6 +169,9 @@ pub struct LaneTable {
     pub lanes: Vec<LaneEntry>,
     /// Roads: id and the range of their lanes in `lanes`.
     pub roads: Vec<(RoadId, std::ops::Range<usize>)>,
+    /// The decoration lanes (the ramps' merge parts): no road of the route, but upstream builds
+    /// their lane bodies and lines like any other lane's.
+    pub decorations: Vec<LaneEntry>,
     /// Collision bodies of the continuous and side lines.
     pub lines: Vec<OrientedBox>,
 }
@@ -80,19 +181,21 @@ impl LaneTable {
     pub fn new(map: &Map) -> LaneTable {
         let mut lanes = Vec::new();
         let mut roads = Vec::new();
+        let mut decorations = Vec::new();
         for (road, road_lanes) in map.network.roads() {
             if road.from == DECORATION_START {
+                decorations.extend(road_lanes.iter().enumerate().map(|(slot, lane)| LaneEntry::new(road.lane(slot), usize::MAX, slot, lane)));
                 continue;
             }
             let start = lanes.len();
             for (slot, lane) in road_lanes.iter().enumerate() {
-                let bounds = lane_bounds(lane);
-                lanes.push(LaneEntry { index: road.lane(slot), road: roads.len(), slot, lane: lane.clone(), bounds });
+                lanes.push(LaneEntry::new(road.lane(slot), roads.len(), slot, lane));
             }
             roads.push((road, start..lanes.len()));
         }
-        let lines = line_bodies(&lanes, &roads);
-        LaneTable { lanes, roads, lines }
+        let mut lines = line_bodies(&lanes, &roads);
+        decoration_line_bodies(&decorations, &mut lines);
+        LaneTable { lanes, roads, decorations, lines }
     }
 
     /// Index of a road, if the map has it.
@@ -131,7 +234,11 @@ impl LaneTable {
             out.push((e.lane.distance(p), i));
         }
         out.sort_by(|a, b| a.0.total_cmp(&b.0));
-        on_lane
+        // A decoration lane's body answers the ray too (`on_lane`). Upstream could also pick it
+        // as the current lane, when it is the nearest lane hit and no lane of the current or next
+        // route road is: we keep the previous lane then (only off the route's lanes, where a
+        // continuous line has been crossed anyway).
+        on_lane || self.decorations.iter().any(|e| e.surface_contains(p))
     }
 
     /// Whether `footprint` touches a continuous, side or guard-rail line (MetaDrive's contact
@@ -169,18 +276,56 @@ fn line_bodies(lanes: &[LaneEntry], roads: &[(RoadId, std::ops::Range<usize>)]) 
                     s += LANE_SEGMENT_LENGTH;
                 }
                 pts.push(lane.position(l, lat));
-                for w in pts.windows(2) {
-                    let (a, b) = (Vec2::from(w[0]), Vec2::from(w[1]));
-                    let d = b - a;
-                    let len = d.norm();
-                    if len > 0.0 {
-                        out.push(OrientedBox::new((a + b) * 0.5, d.angle(), len, LINE_BODY_WIDTH));
-                    }
-                }
+                push_segments(&pts, &mut out);
             }
         }
     }
     out
+}
+
+/// One line body per chord of `pts` (`_construct_continuous_line`), skipping chords whose middle
+/// lies outside the map region and empty ones (`_construct_lane_line_segment`).
+fn push_segments(pts: &[[f64; 2]], out: &mut Vec<OrientedBox>) {
+    for w in pts.windows(2) {
+        let (a, b) = (Vec2::from(w[0]), Vec2::from(w[1]));
+        let d = b - a;
+        let len = d.norm();
+        let mid = (a + b) * 0.5;
+        if len > 0.0 && in_map_region(mid) {
+            out.push(OrientedBox::new(mid, d.angle(), len, LINE_BODY_WIDTH));
+        }
+    }
+}
+
+/// The line bodies of the decoration lanes. Each ramp block's network holds its decoration lane
+/// alone on the decoration road, so both its lines are built (`choose_side = [True, True]`): the
+/// left one is `NONE`, the right one `CONTINUOUS`, along `ExtendingLane.get_polyline(4, +w/2)`,
+/// whose lateral is capped at the lane's edge, `width_at(s) - w/2`: the line runs from the lane's
+/// narrow end diagonally across to its full width. With MetaDrive 0.4.3's out-ramp, whose merge
+/// part is laid along world +x whatever the road's heading (`create_extension`), that line crosses
+/// the main road unless the road heads along +x.
+fn decoration_line_bodies(decorations: &[LaneEntry], out: &mut Vec<OrientedBox>) {
+    for e in decorations {
+        let lane = &e.lane;
+        for (side, lateral) in [(0usize, -lane.width / 2.0), (1, lane.width / 2.0)] {
+            if !lane.line_types[side].is_prohibited() {
+                continue;
+            }
+            let l = lane.length();
+            let mut pts = Vec::new();
+            let mut k = 0usize;
+            loop {
+                let s = k as f64 * LANE_SEGMENT_LENGTH;
+                if s >= l {
+                    break;
+                }
+                pts.push(lane.position(s, lateral.min(lane.width_at(s) - lane.width / 2.0)));
+                k += 1;
+            }
+            pts.push(lane.position(l, lateral.min(lane.width_at(l) - lane.width / 2.0)));
+            push_segments(&pts, out);
+        }
+    }
 }
 
 fn lane_bounds(lane: &Lane) -> [f64; 4] {

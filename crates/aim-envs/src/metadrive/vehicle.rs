@@ -211,6 +211,12 @@ impl VehicleParams {
         }
     }
 
+    /// Upstream's engine and brake force ranges of `class` (N): `((low, high), (low, high))`.
+    pub fn force_ranges(class: VehicleClass) -> ((f64, f64), (f64, f64)) {
+        let c = class_constants(class);
+        (c.engine, c.brake)
+    }
+
     /// The ego (`DefaultVehicle`) with F_e = 750 + 100u and F_b = 80 + 100u.
     pub fn ego(u: f64) -> Self {
         Self::for_class(VehicleClass::Default, u)
@@ -520,6 +526,18 @@ impl Vehicle {
         }
     }
 
+    /// The pose of the collision body that MetaDrive's contact tests see (position, heading): one
+    /// physics step ahead of the reported pose, advanced with the velocity and yaw rate the last
+    /// physics step integrated with ([`super::bullet`]).
+    pub fn collision_pose(&self) -> ([f64; 2], f64) {
+        super::bullet::collision_pose(
+            self.state.position,
+            self.state.heading,
+            self.lagged_velocity,
+            self.lagged_yaw_rate,
+        )
+    }
+
     /// Set the velocity (world frame, m/s) and optionally the yaw rate (rad/s); the pose's
     /// one-step lag restarts from the new values.
     pub fn set_velocity(&mut self, velocity: [f64; 2], yaw_rate: Option<f64>) {
@@ -530,6 +548,17 @@ impl Vehicle {
         if let Some(r) = yaw_rate.filter(|r| r.is_finite()) {
             self.state.yaw_rate = r;
             self.lagged_yaw_rate = r;
+        }
+    }
+
+    /// Set only the velocity and yaw rate the last physics step integrated the pose with (what
+    /// [`Vehicle::collision_pose`] advances by), leaving the current ones.
+    pub fn set_integration_velocity(&mut self, velocity: [f64; 2], yaw_rate: f64) {
+        if velocity.iter().all(|x| x.is_finite()) {
+            self.lagged_velocity = velocity;
+        }
+        if yaw_rate.is_finite() {
+            self.lagged_yaw_rate = yaw_rate;
         }
     }
 

@@ -40,7 +40,8 @@ pub use lane_graph::{LaneGraph, LaneId, LANE_CONNECT_TOLERANCE};
 pub use pid::Pid;
 pub use recorded::TrafficError;
 pub use spawn::{
-    vehicle_u_from_seed, TrafficGoals, DEFAULT_DENSITY, RECORDED_DENSITY, VEHICLE_GAP,
+    engine_generator_after_ego, sampled_vehicle_params, vehicle_u_from_seed, TrafficGoals,
+    DEFAULT_DENSITY, RECORDED_DENSITY, VEHICLE_GAP,
 };
 
 use contacts::resolve_contacts;

@@ -69,11 +69,52 @@ pub(super) struct Spawn {
     pub(super) policy_seed: u64,
 }
 
-/// The engine/brake-force sample of a vehicle seeded with `seed` (`sample_parameters`: a seed
-/// in [0, 1e6) from the vehicle's generator, one uniform draw from a generator seeded with it).
+/// The engine/brake-force sample of a vehicle seeded with `seed`, as the fraction `u` of the way
+/// from the low to the high end of upstream's ranges ([`VehicleParams::for_class`]).
+///
+/// `sample_parameters` draws a seed in [0, 1e6) from the vehicle's generator and samples the
+/// parameter space with a generator seeded with it: one uniform draw `x`, the same for every
+/// entry. Upstream writes the ranges as `BoxSpace(750, 850)` whose arguments are `(max, min)`,
+/// so the gym box samples `850 + (750 - 850) x`: the force is the range's high end less `x` of
+/// its width, `u = 1 - x`.
 pub fn vehicle_u_from_seed(seed: u64) -> f64 {
+    1.0 - vehicle_raw_sample(seed)
+}
+
+/// The uniform draw `x` behind [`vehicle_u_from_seed`].
+fn vehicle_raw_sample(seed: u64) -> f64 {
     let s = RandomState::from_metadrive_seed(seed).randint(0, 1_000_000) as u64;
     RandomState::from_metadrive_seed(s).random_sample()
+}
+
+/// The parameters upstream samples for a vehicle of `class` spawned with random seed `seed`:
+/// engine and brake forces `high + (low - high) x` ([`vehicle_u_from_seed`]), stored as float32
+/// (the gym box's dtype).
+pub fn sampled_vehicle_params(class: VehicleClass, seed: u64) -> VehicleParams {
+    let x = vehicle_raw_sample(seed);
+    let p = VehicleParams::for_class(class, 1.0 - x);
+    let (fe, fb) = VehicleParams::force_ranges(class);
+    let f32_of = |(lo, hi): (f64, f64)| (hi + (lo - hi) * x) as f32 as f64;
+    p.with_forces(f32_of(fe), f32_of(fb))
+}
+
+/// The engine's generator (`BaseEngine.np_random`, seeded with the scenario seed at each reset)
+/// after the spawns that precede the traffic's, and the random seed it gave the ego.
+///
+/// Every `spawn_object` draws the new object's random seed from it (`generate_seed`, an integer
+/// in [0, 65536)), in the order the managers spawn: the accident objects (each cone, triangle,
+/// barrier and broken-down car, `accident_spawns` of them), then the ego, then the traffic
+/// vehicles one by one. Traced in the real simulator.
+pub fn engine_generator_after_ego(
+    scenario_seed: u64,
+    accident_spawns: usize,
+) -> (RandomState, u64) {
+    let mut rng = RandomState::from_metadrive_seed(scenario_seed);
+    for _ in 0..accident_spawns {
+        rng.randint(0, 65536);
+    }
+    let ego_seed = rng.randint(0, 65536) as u64;
+    (rng, ego_seed)
 }
 
 impl Traffic {
@@ -85,8 +126,9 @@ impl Traffic {
     ///
     /// Draws: `rng` is the traffic manager's generator (shuffle, class, policy seed per vehicle,
     /// in upstream's order; [`Accidents::generate`] draws broken-down cars' classes from it
-    /// first). `vehicle_rng` stands in for the engine's generator: one seed per vehicle, from
-    /// which its engine/brake-force sample comes as upstream's `sample_parameters` does.
+    /// first). `vehicle_rng` is the engine's generator ([`engine_generator_after_ego`]): one seed
+    /// per vehicle, from which its engine/brake forces come as upstream's `sample_parameters`
+    /// draws them ([`sampled_vehicle_params`]).
     /// Destinations come from `goals`.
     pub fn generate(
         network: &RoadNetwork,
@@ -128,12 +170,12 @@ impl Traffic {
             let mut spawns = Vec::new();
             for &(lane, s) in candidates.iter().take(total) {
                 let class = random_vehicle_class(rng);
-                let u = vehicle_u_from_seed(vehicle_rng.randint(0, 65536) as u64);
+                let params = sampled_vehicle_params(class, vehicle_rng.randint(0, 65536) as u64);
                 let policy_seed = rng.randint(0, 65536) as u64;
                 let l = t.graph.lane(lane);
                 spawns.push(Spawn {
                     class,
-                    params: VehicleParams::for_class(class, u),
+                    params,
                     lane,
                     position: l.position(s, 0.0),
                     heading: l.heading_at(s),
@@ -166,7 +208,7 @@ impl Traffic {
         traffic_rng: &mut RandomState,
     ) -> Traffic {
         let goals = TrafficGoals::from_blocks(blocks, seed);
-        let mut vehicle_rng = RandomState::from_metadrive_seed(seed.wrapping_add(1));
+        let (mut vehicle_rng, _) = engine_generator_after_ego(seed, accidents.len());
         let mut t = Traffic::generate(
             network,
             blocks,
