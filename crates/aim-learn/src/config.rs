@@ -127,6 +127,10 @@ pub struct EnvConfig {
     /// MetaDrive: observe 275 floats (with the 4 nearest vehicles) instead of 259.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub with_others: Option<bool>,
+    /// MetaDrive: build the out-ramp along its road instead of upstream's geometry (default
+    /// false, what the paper measured on; see the README).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ramp_fix: Option<bool>,
 }
 
 fn default_budget() -> u64 {
@@ -178,6 +182,7 @@ impl EnvConfig {
                 ("env.scenario_seeds", t.scenario_seeds.is_some()),
                 ("env.traffic_density", t.traffic_density.is_some()),
                 ("env.with_others", t.with_others.is_some()),
+                ("env.ramp_fix", t.ramp_fix.is_some()),
             ];
             if let Some((key, _)) = metadrive_only.iter().find(|(_, set)| *set) {
                 return Err(bad(key, format!("a MetaDrive option; `{}` has none", self.id)));
@@ -203,7 +208,7 @@ impl EnvConfig {
             with_others: t.with_others.unwrap_or(false),
             scenario_seeds: t.scenario_seeds,
             traffic_density: t.traffic_density,
-            ..MakeOptions::default()
+            ramp_fix: t.ramp_fix.unwrap_or(false),
         };
         let (train, eval) = (options(t.split), options(t.eval_split));
         Ok((spec, t, train, eval))
@@ -393,6 +398,7 @@ mod tests {
         refused(&|c| c.max_total_steps = Some(u64::MAX), "`max_total_steps`");
         refused(&|c| c.max_total_steps = Some(0), "`max_total_steps`: must be at least 1");
         refused(&|c| c.aim.warmup_steps = Some(u64::MAX), "cannot be written to config.toml");
+        refused(&|c| c.env.ramp_fix = Some(true), "`env.ramp_fix`: a MetaDrive option");
         // The default horizon of a huge budget stays writable.
         let mut c = TrainConfig::new("MiniGrid-MultiRoom-N2-S4-v0", MethodKind::Aim);
         c.budget = i64::MAX as u64;

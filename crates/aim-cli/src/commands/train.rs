@@ -83,6 +83,9 @@ pub struct TrainArgs {
     /// MetaDrive: the evaluation scenarios, test (default) or train.
     #[arg(long)]
     eval_split: Option<Split>,
+    /// MetaDrive: build the out-ramp along its road (upstream lays it across; see the README).
+    #[arg(long)]
+    ramp_fix: bool,
     /// Threads of the network kernels (default: all cores).
     #[arg(long)]
     threads: Option<usize>,
@@ -178,6 +181,9 @@ fn config_from(args: &TrainArgs) -> anyhow::Result<TrainConfig> {
     if let Some(v) = args.eval_split {
         cfg.env.eval_split = Some(v);
     }
+    if args.ramp_fix {
+        cfg.env.ramp_fix = Some(true);
+    }
     Ok(cfg)
 }
 
@@ -204,6 +210,7 @@ fn run_changing_flags(a: &TrainArgs) -> Vec<&'static str> {
         ("--expert", a.expert.is_some()),
         ("--split", a.split.is_some()),
         ("--eval-split", a.eval_split.is_some()),
+        ("--ramp-fix", a.ramp_fix),
     ];
     set.into_iter().filter(|(_, on)| *on).map(|(name, _)| name).collect()
 }
