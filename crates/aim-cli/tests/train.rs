@@ -306,3 +306,58 @@ fn more_bad_input_is_refused_before_anything_is_written() {
         assert!(!fresh.exists(), "{args:?} wrote a run directory");
     }
 }
+
+/// The PID written in a run directory's lock file, once the run has started.
+fn run_pid(dir: &Path) -> Option<u32> {
+    std::fs::read_to_string(dir.join(".lock")).ok()?.trim().parse().ok()
+}
+
+fn alive(pid: u32) -> bool {
+    // A zombie (ended, not yet reaped by its parent) counts as gone.
+    std::fs::read_to_string(format!("/proc/{pid}/stat")).is_ok_and(|s| !s.split(") ").nth(1).unwrap_or("").starts_with('Z'))
+}
+
+fn wait_until(mut f: impl FnMut() -> bool, secs: u64) -> bool {
+    let end = std::time::Instant::now() + std::time::Duration::from_secs(secs);
+    while std::time::Instant::now() < end {
+        if f() {
+            return true;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    false
+}
+
+#[test]
+fn a_stopped_sweep_ends_its_children_and_a_killed_one_leaves_none_running() {
+    if !Path::new("/proc/self/stat").exists() {
+        eprintln!("skipped: needs /proc");
+        return;
+    }
+    let tmp = tempfile::tempdir().unwrap();
+    for (signal, name) in [("-TERM", "term"), ("-KILL", "kill")] {
+        let out = tmp.path().join(name);
+        // One run long enough to be caught in the middle.
+        let mut sweep = std::process::Command::new(env!("CARGO_BIN_EXE_aim"))
+            .args(["sweep", "--env", "MiniGrid-MultiRoom-N6-S6-v0", "--methods", "aim", "--seeds", "0", "--budget", "2000", "--out", out.to_str().unwrap()])
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap();
+        let run = out.join("aim__MiniGrid-MultiRoom-N6-S6-v0__0");
+        assert!(wait_until(|| run_pid(&run).is_some(), 60), "{name}: the child never started");
+        let child = run_pid(&run).unwrap();
+        std::thread::sleep(std::time::Duration::from_millis(300));
+        assert!(alive(child), "{name}: the child ended early");
+        let s = std::process::Command::new("kill").args([signal, &sweep.id().to_string()]).status().unwrap();
+        assert!(s.success());
+        let o = sweep.wait_with_output().unwrap();
+        assert!(!o.status.success(), "{name}");
+        if name == "term" {
+            assert!(text(&o.stderr).contains("interrupted"), "{}", text(&o.stderr));
+        }
+        // SIGTERM: the sweep kills its child; SIGKILL: the orphan notices and stops itself.
+        assert!(wait_until(|| !alive(child), 30), "{name}: child {child} still runs");
+        assert!(!run.join("summary.json").exists());
+    }
+}
