@@ -40,7 +40,7 @@ pub enum ExpertError {
 /// An expert policy that can be asked at every step.
 pub trait Expert: Send {
     /// A short name for reports (`bfs`, `ppo`, `planner`).
-    fn name(&self) -> &'static str;
+    fn name(&self) -> &str;
     /// The expert's action in the current state of `env`, whose last observation is `obs`.
     fn act(&mut self, env: &dyn Env, obs: &Observation) -> Result<Action, ExpertError>;
 }
@@ -93,7 +93,7 @@ impl MiniGridExpert {
 }
 
 impl Expert for MiniGridExpert {
-    fn name(&self) -> &'static str {
+    fn name(&self) -> &str {
         "bfs"
     }
 
@@ -126,7 +126,7 @@ impl MetaDrivePpoExpert {
 }
 
 impl Expert for MetaDrivePpoExpert {
-    fn name(&self) -> &'static str {
+    fn name(&self) -> &str {
         if self.sampled.is_some() {
             "ppo-sampled"
         } else {
@@ -160,7 +160,7 @@ impl PlannerExpert {
 }
 
 impl Expert for PlannerExpert {
-    fn name(&self) -> &'static str {
+    fn name(&self) -> &str {
         "planner"
     }
 

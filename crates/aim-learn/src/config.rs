@@ -268,8 +268,9 @@ impl TrainConfig {
         if grad_steps == 0 {
             return Err(bad("grad_steps", "must be at least 1"));
         }
-        if !spec.experts.contains(&expert.as_str()) {
-            return Err(bad("expert", format!("unknown expert `{expert}` for `{}`: expected one of {}", spec.id, spec.experts.join(", "))));
+        // A built-in name, a shipped neural expert or an expert file that fits the environment.
+        if let Err(e) = crate::neural_expert::make_expert(&*probe, &expert, 0) {
+            return Err(bad("expert", e.to_string()));
         }
         let mut methods = MethodOptions {
             lr: c.lr as f32,

@@ -15,6 +15,8 @@ pub enum TrainError {
     #[error(transparent)]
     Expert(#[from] aim_envs::ExpertError),
     #[error(transparent)]
+    ExpertFile(#[from] crate::neural_expert::ExpertFileError),
+    #[error(transparent)]
     Net(#[from] crate::nets::NetError),
     #[error(transparent)]
     State(#[from] crate::algo::StateError),
@@ -30,4 +32,13 @@ pub enum TrainError {
     /// The OS error is part of the message (not a separate cause), so it is printed once.
     #[error("{what} `{path}`: {error}")]
     Io { what: &'static str, path: PathBuf, error: std::io::Error },
+}
+
+impl From<crate::neural_expert::MakeExpertError> for TrainError {
+    fn from(e: crate::neural_expert::MakeExpertError) -> Self {
+        match e {
+            crate::neural_expert::MakeExpertError::File(e) => TrainError::ExpertFile(e),
+            crate::neural_expert::MakeExpertError::Expert(e) => TrainError::Expert(e),
+        }
+    }
 }

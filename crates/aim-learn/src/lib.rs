@@ -16,6 +16,8 @@ pub mod eval;
 pub mod gate;
 pub mod metrics;
 pub mod nets;
+pub mod neural_expert;
+pub mod ppo;
 pub mod state;
 pub mod train;
 

@@ -80,7 +80,7 @@ impl Run {
         let env = aim_envs::make_with(cfg.env_id(), &cfg.train_env)?;
         let eval_env = aim_envs::make_with(cfg.env_id(), &cfg.eval_env)?;
         let s = cfg.seed;
-        let expert = aim_envs::make_expert(&*env, Some(&cfg.expert), s)?;
+        let expert = crate::neural_expert::make_expert(&*env, &cfg.expert, s)?;
         let spaces = cfg.spaces.clone();
         let learner = Learner {
             policy: Policy::new(&spaces, cfg.methods.lr, splitmix64(s ^ 0x9011C7)),

@@ -99,7 +99,7 @@ pub fn run(cmd: Command) -> anyhow::Result<ExitCode> {
     let mut env = super::make_env(&args.env)?;
     let space = env.action_space();
     let mut expert = match &args.expert {
-        Some(name) => Some(aim_envs::make_expert(&*env, Some(name), 0)?),
+        Some(name) => Some(aim_learn::neural_expert::make_expert(&*env, name, 0)?),
         None => None,
     };
     let (mut obs, _) = env.reset(Some(args.seed));

@@ -11,6 +11,8 @@ use anyhow::Context;
 pub enum Command {
     /// Run an expert alone for N episodes (seeds S, S+1, ...) and report its figures.
     Eval(EvalArgs),
+    /// Train a neural expert on the agent's own observation (PPO or PPO-Lagrangian).
+    Train(Box<super::expert_train::TrainArgs>),
 }
 
 #[derive(Debug, clap::Args)]
@@ -24,10 +26,15 @@ pub struct EvalArgs {
     /// Seed of the first episode; episode i is reset with seed + i.
     #[arg(long, allow_negative_numbers = true)]
     seed: Option<u64>,
-    /// Which expert (MiniGrid: bfs; MetaDrive: ppo, ppo-sampled, planner). Default: the
-    /// environment's own.
+    /// Which expert (MiniGrid: bfs; MetaDrive: ppo, ppo-sampled, planner; a shipped neural
+    /// expert: neural, neural-sampled; or the path of an expert file, `sampled:PATH` to sample
+    /// it). Default: the environment's own.
     #[arg(long)]
     expert: Option<String>,
+    /// MiniGrid: the action set, paper (left, right, forward, toggle) or full. Default: a neural
+    /// expert's own, else full.
+    #[arg(long)]
+    actions: Option<aim_envs::registry::ActionSet>,
     /// MetaDrive: the scenario split, train (seeds 100-149) or test (seeds 1000-1049). With a
     /// split and no --seed, the episodes run the split's scenarios in order.
     #[arg(long)]
@@ -57,7 +64,7 @@ pub struct EvalArgs {
 #[derive(Debug, serde::Serialize)]
 pub struct EvalReport {
     pub env: String,
-    pub expert: &'static str,
+    pub expert: String,
     pub episodes: u64,
     pub success_rate: f64,
     pub mean_return: f64,
@@ -74,6 +81,9 @@ pub struct EvalReport {
     /// Driving only: mean episode cost.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub mean_cost: Option<f64>,
+    /// Share of episodes in which the expert stood still for 100+ steps in a row short of the
+    /// goal (MetaDrive: below 1 km/h; MiniGrid: on one cell).
+    pub stall_rate: f64,
 }
 
 /// Per-episode driving figures.
@@ -91,19 +101,29 @@ struct DriveTally {
 pub fn evaluate_expert(env_id: &str, options: &MakeOptions, expert: Option<&str>, expert_seed: u64, episodes: u64, seed: u64) -> anyhow::Result<EvalReport> {
     let mut env = aim_envs::make_with(env_id, options)?;
     seed.checked_add(episodes).with_context(|| format!("--seed {seed} plus --episodes {episodes} overflows a 64-bit seed"))?;
-    let mut expert = aim_envs::make_expert(&*env, expert, expert_seed)?;
+    let name = expert.unwrap_or(aim_envs::spec(env_id)?.default_expert());
+    let mut expert = aim_learn::neural_expert::make_expert(&*env, name, expert_seed)?;
     let (mut successes, mut total_return, mut total_len) = (0u64, 0.0f64, 0u64);
     let mut drive = DriveTally::default();
+    let mut stalls = 0u64;
     for i in 0..episodes {
         let seed = seed + i;
         let (mut obs, _) = env.reset(Some(seed));
-        let mut crashed = false;
+        let (mut crashed, mut still, mut last_pos, mut stalled) = (false, 0usize, None, false);
         loop {
             let action = expert.act(&*env, &obs).with_context(|| format!("the expert has no action (seed {seed})"))?;
             let step = env.step(&action)?;
             total_return += step.reward;
             total_len += 1;
             successes += step.info.success as u64;
+            // Standing still: MetaDrive below 1 km/h; MiniGrid on one cell (turning counts).
+            let standing = match &step.info.metrics {
+                Metrics::MetaDrive(m) => m.speed_kmh < 1.0,
+                Metrics::MiniGrid(m) => std::mem::replace(&mut last_pos, Some(m.agent_pos)) == Some(m.agent_pos),
+                _ => false,
+            };
+            still = if standing { still + 1 } else { 0 };
+            stalled |= still >= STALL_STEPS && !step.info.success;
             if let Info { metrics: Metrics::MetaDrive(m), .. } = &step.info {
                 crashed |= m.crash_vehicle || m.crash_object;
                 if step.done() {
@@ -119,12 +139,13 @@ pub fn evaluate_expert(env_id: &str, options: &MakeOptions, expert: Option<&str>
             }
             obs = step.obs;
         }
+        stalls += stalled as u64;
     }
     let n = episodes as f64;
     let d = |x: f64| drive.seen.then_some(x / n);
     Ok(EvalReport {
         env: env_id.to_string(),
-        expert: expert.name(),
+        expert: expert.name().to_string(),
         episodes,
         success_rate: successes as f64 / n,
         mean_return: total_return / n,
@@ -133,8 +154,12 @@ pub fn evaluate_expert(env_id: &str, options: &MakeOptions, expert: Option<&str>
         crash_rate: d(drive.crashed as f64),
         out_of_road_rate: d(drive.out_of_road as f64),
         mean_cost: d(drive.cost),
+        stall_rate: stalls as f64 / n,
     })
 }
+
+/// An episode stalls where the expert stands still this many steps in a row short of the goal.
+pub const STALL_STEPS: usize = 100;
 
 /// Parses `FIRST-LAST` (inclusive, FIRST <= LAST).
 pub fn parse_seed_range(s: &str) -> Result<(u64, u64), String> {
@@ -148,8 +173,12 @@ pub fn parse_seed_range(s: &str) -> Result<(u64, u64), String> {
 }
 
 pub fn run(cmd: Command) -> anyhow::Result<ExitCode> {
-    let Command::Eval(args) = cmd;
+    if let Command::Train(args) = cmd {
+        return super::expert_train::run(*args);
+    }
+    let Command::Eval(args) = cmd else { unreachable!() };
     let options = MakeOptions {
+        actions: args.actions.or_else(|| args.expert.as_deref().and_then(|e| aim_learn::neural_expert::action_set(&args.env, e))).unwrap_or_default(),
         split: args.split,
         scenarios: args.scenarios.clone(),
         scenario_seeds: args.scenario_seeds,
@@ -176,6 +205,7 @@ pub fn run(cmd: Command) -> anyhow::Result<ExitCode> {
         opt("crash rate", report.crash_rate);
         opt("out-of-road rate", report.out_of_road_rate);
         opt("mean cost", report.mean_cost);
+        println!("stall rate        {:.3}", report.stall_rate);
     }
     Ok(ExitCode::SUCCESS)
 }

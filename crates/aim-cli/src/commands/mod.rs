@@ -4,6 +4,7 @@ pub mod bench;
 pub mod drive;
 pub mod envs;
 pub mod expert;
+pub mod expert_train;
 pub mod minigrid;
 pub mod render;
 pub mod sweep;

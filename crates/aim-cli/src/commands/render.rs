@@ -89,7 +89,7 @@ fn run_metadrive(args: &Args) -> anyhow::Result<ExitCode> {
     let mut trajectory = Vec::new();
     let mut summary = String::new();
     if let Some(name) = &args.expert {
-        let mut expert = aim_envs::make_expert(&*env, Some(name), 0)?;
+        let mut expert = aim_learn::neural_expert::make_expert(&*env, name, 0)?;
         let md: &MetaDrive = env.unwrapped().downcast_ref().expect("a MetaDrive id");
         trajectory.push(md.ego().state().position);
         let mut ret = 0.0;

@@ -304,7 +304,7 @@ fn run_child(mut cmd: Command, interrupted: &AtomicBool) -> std::io::Result<std:
 /// The expert's own figures on the runs' evaluation episodes (the resolved configuration's: on
 /// MetaDrive the maps of the evaluation split, test by default).
 struct ExpertFigures {
-    name: &'static str,
+    name: String,
     success: f64,
     ret: f64,
     route: Option<f64>,

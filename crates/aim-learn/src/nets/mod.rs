@@ -334,9 +334,22 @@ impl PolicyMlp {
         mean_q
     }
 
+    /// One Adam step on a loss given by its gradient `dy = d loss / d pi(s)` (`[batch, act_dim]`,
+    /// after the tanh), e.g. a policy-gradient objective through a Gaussian mean. Returns
+    /// `sum_ij dy[i, j] * pi(s_i)[j]`.
+    pub fn output_grad_step(&mut self, obs: &[f32], dy: &[f32]) -> f32 {
+        let b = batch_of(obs.len(), self.cfg.obs_dim, "observations");
+        self.core.step(obs, b, &Loss::OutputGrad { dy })
+    }
+
     /// Copy of the weights.
     pub fn params(&self) -> ParamSet {
         self.core.params()
+    }
+
+    /// Replaces the weights (the names and shapes of [`Self::params`]); resets the optimizer.
+    pub fn set_params(&mut self, p: ParamSet) {
+        self.core.set_params(p);
     }
 
     /// Changes the learning rate.
@@ -441,6 +454,42 @@ impl QMlp {
     /// Polyak update of a target copy: `self = tau * online + (1 - tau) * self` on the weights.
     pub fn soft_update(&mut self, online: &QMlp, tau: f32) {
         self.core.soft_update(&online.core, tau);
+    }
+}
+
+/// A state-value network: obs -> hidden (ReLU) -> 1, no output activation (`cfg.act_dim` unused).
+#[derive(Clone)]
+pub struct ValueMlp {
+    cfg: MlpConfig,
+    core: MlpCore,
+}
+
+impl ValueMlp {
+    /// A network initialised from `seed`.
+    ///
+    /// Panics where `cfg.engine` is not in this build ([`Engine::check`]).
+    pub fn new(cfg: &MlpConfig, seed: u64) -> Self {
+        let mut dims = vec![cfg.obs_dim];
+        dims.extend(&cfg.hidden);
+        dims.push(1);
+        Self { cfg: cfg.clone(), core: MlpCore::new(&dims, OutAct::Identity, cfg, seed) }
+    }
+
+    /// `V(s_i)` for observations `[batch, obs_dim]`.
+    pub fn forward(&self, obs: &[f32]) -> Vec<f32> {
+        let b = batch_of(obs.len(), self.cfg.obs_dim, "observations");
+        self.core.forward(obs, b)
+    }
+
+    /// One Adam step on `mean_i (V(s_i) - targets[i])^2`. Returns the loss before the step.
+    pub fn regression_step(&mut self, obs: &[f32], targets: &[f32]) -> f32 {
+        let b = batch_of(obs.len(), self.cfg.obs_dim, "observations");
+        self.core.step(obs, b, &Loss::Mse { target: targets })
+    }
+
+    /// Copy of the weights.
+    pub fn params(&self) -> ParamSet {
+        self.core.params()
     }
 }
 
@@ -572,6 +621,19 @@ impl GridCnn {
         self.step(images, &Loss::MaskedSq { targets, weights })
     }
 
+    /// One Adam step on a loss given by its gradient `dy = d loss / d outputs` (`[batch,
+    /// n_outputs]`), e.g. a policy-gradient objective through the logits. Returns
+    /// `sum_ij dy[i, j] * outputs[i, j]`.
+    pub fn output_grad_step(&mut self, images: &[f32], dy: &[f32]) -> f32 {
+        self.step(images, &Loss::OutputGrad { dy })
+    }
+
+    /// One Adam step on `mean_i (outputs[i, 0] - targets[i])^2` of a one-output network (a
+    /// state value). Returns the loss before the step.
+    pub fn value_step(&mut self, images: &[f32], targets: &[f32]) -> f32 {
+        self.step(images, &Loss::Mse { target: targets })
+    }
+
     /// Copy of the weights.
     pub fn params(&self) -> ParamSet {
         match &self.core {
@@ -584,7 +646,8 @@ impl GridCnn {
         }
     }
 
-    fn set_params(&mut self, p: ParamSet) {
+    /// Replaces the weights (the names and shapes of [`Self::params`]); resets the optimizer.
+    pub fn set_params(&mut self, p: ParamSet) {
         match &mut self.core {
             CnnCore::Native(m) => {
                 assert_eq!(m.params.specs, p.specs);
@@ -678,3 +741,4 @@ macro_rules! snapshot_impl {
 snapshot_impl!(GridCnn, cnn, CnnCore::Native);
 snapshot_impl!(PolicyMlp, mlp, MlpCore::Native);
 snapshot_impl!(QMlp, mlp, MlpCore::Native);
+snapshot_impl!(ValueMlp, mlp, MlpCore::Native);

@@ -210,7 +210,7 @@ impl Default for AdamConfig {
 }
 
 /// Adam's moments and step count, saved with a run so that resuming continues exactly.
-#[derive(Debug, Clone, PartialEq, Default)]
+#[derive(Debug, Clone, PartialEq, Default, serde::Serialize, serde::Deserialize)]
 pub struct OptimizerState {
     pub m: Vec<f32>,
     pub v: Vec<f32>,

@@ -14,7 +14,7 @@ pub trait UniformRng {
 }
 
 /// SplitMix64 (Steele, Lea and Flood 2014): 64 bits of state, full period, fast.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct SplitMix64 {
     state: u64,
 }

@@ -1,0 +1,82 @@
+//! End to end: `aim expert train` writes a neural expert that `aim expert eval` and `aim train`
+//! take by path; a stopped run resumes exactly; bad expert files get clear errors.
+
+mod common;
+use common::{aim, stderr, stdout};
+
+const TINY: &[&str] = &["--env", "MiniGrid-MultiRoom-N2-S4-v0", "--steps", "1024", "--n-envs", "4", "--n-steps", "64", "--eval-every", "512", "--eval-episodes", "3", "--threads", "1"];
+
+fn train(out: &std::path::Path, extra: &[&str]) -> std::process::Output {
+    let mut args = vec!["expert", "train"];
+    args.extend(TINY);
+    args.extend(extra);
+    args.extend(["--out", out.to_str().unwrap()]);
+    aim(&args)
+}
+
+#[test]
+fn trained_expert_is_usable_by_path_everywhere() {
+    let d = tempfile::tempdir().unwrap();
+    let run = d.path().join("ppo");
+    let o = train(&run, &["--bc-warm-start", "500"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(stdout(&o).contains("success rate"), "{}", stdout(&o));
+    for f in ["config.toml", "metrics.csv", "expert.safetensors", "best.safetensors", "state/state.json"] {
+        assert!(run.join(f).exists(), "{f} missing");
+    }
+    let metrics = std::fs::read_to_string(run.join("metrics.csv")).unwrap();
+    assert_eq!(metrics.lines().count(), 1 + 4, "{metrics}");
+    let expert = run.join("expert.safetensors");
+    let e = expert.to_str().unwrap();
+    // The expert file acts in the paper's four actions: `aim expert eval` picks them up.
+    let o = aim(&["expert", "eval", "--env", "MiniGrid-MultiRoom-N2-S4-v0", "--expert", e, "--episodes", "3", "--json"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+    assert!(v["stall_rate"].is_number() && v["success_rate"].is_number(), "{v}");
+    let sampled = format!("sampled:{e}");
+    let o = aim(&["expert", "eval", "--env", "MiniGrid-MultiRoom-N2-S4-v0", "--expert", &sampled, "--episodes", "2"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    // As the simulated human of a training run.
+    let out = d.path().join("aim");
+    let o = aim(&["train", "--env", "MiniGrid-MultiRoom-N2-S4-v0", "--method", "hg-dagger", "--expert", e, "--budget", "30", "--eval-every", "30", "--eval-episodes", "2", "--threads", "1", "--out", out.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    // The wrong environment: a clear message naming the sizes.
+    let o = aim(&["expert", "eval", "--env", "MetaDrive-Toy-v0", "--expert", e, "--episodes", "1"]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("does not fit") && stderr(&o).contains("observation values"), "{}", stderr(&o));
+    let o = aim(&["train", "--env", "MiniGrid-MultiRoom-N2-S4-v0", "--method", "aim", "--expert", e, "--actions", "full", "--budget", "10", "--out", d.path().join("x").to_str().unwrap()]);
+    assert!(!o.status.success());
+    // A file that is not an expert.
+    let o = aim(&["expert", "eval", "--env", "MiniGrid-MultiRoom-N2-S4-v0", "--expert", run.join("config.toml").to_str().unwrap(), "--episodes", "1"]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("is not an aim expert file"), "{}", stderr(&o));
+    let weights = out.join("best.safetensors");
+    let o = aim(&["expert", "eval", "--env", "MiniGrid-MultiRoom-N2-S4-v0", "--expert", weights.to_str().unwrap(), "--episodes", "1"]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("not an expert"), "{}", stderr(&o));
+    let o = aim(&["expert", "eval", "--env", "MiniGrid-MultiRoom-N2-S4-v0", "--expert", "no/such.safetensors", "--episodes", "1"]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("cannot read expert file `no/such.safetensors`"), "{}", stderr(&o));
+}
+
+#[test]
+fn same_seed_same_run_and_resume_guards() {
+    // (Stopping and resuming exactly is tested in aim-learn's ppo tests.)
+    let d = tempfile::tempdir().unwrap();
+    let full = d.path().join("full");
+    assert!(train(&full, &[]).status.success());
+    let part = d.path().join("part");
+    let o = train(&part, &[]);
+    assert!(o.status.success());
+    let a = std::fs::read_to_string(full.join("metrics.csv")).unwrap();
+    let b = std::fs::read_to_string(part.join("metrics.csv")).unwrap();
+    let strip = |s: &str| s.lines().map(|l| l.rsplit_once(',').unwrap().0.to_string()).collect::<Vec<_>>();
+    assert_eq!(strip(&a), strip(&b), "same config and seed, same run");
+    // A finished run refuses a second start in the same directory and resumes to nothing new.
+    let o = train(&full, &[]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("--resume"), "{}", stderr(&o));
+    let o = aim(&["expert", "train", "--resume", full.to_str().unwrap(), "--lr", "0.1"]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("would change it"), "{}", stderr(&o));
+}

@@ -1,0 +1,1232 @@
+//! PPO (Schulman et al. 2017) and PPO-Lagrangian (Ray et al. 2019, the AIM paper's MetaDrive
+//! expert): experts trained here, on the agent's own observation (`aim expert train`).
+//!
+//! One update, top to bottom as in CleanRL's `ppo_continuous_action.py`:
+//! 1. Roll out `n_envs` environments for `n_steps` steps (stepped on rayon threads; each owns its
+//!    generator, so the result does not depend on the thread count). Observations are normalised
+//!    by running statistics (recorded in the expert file); rewards are scaled by the running std
+//!    of the discounted return. A truncated episode bootstraps with gamma V(s_T).
+//! 2. GAE(gamma, lambda) advantages and returns for the reward critic, and for PPO-Lag for the
+//!    cost critic.
+//! 3. `epochs` passes over shuffled minibatches:
+//!    - PPO-Lag: the advantage is `(A_r - lambda_c A_c) / (1 + lambda_c)` (A_r normalised, A_c
+//!      centred);
+//!    - the clipped surrogate `L = -E[min(r A, clip(r, 1-eps, 1+eps) A)] - c_ent H`, `r =
+//!      pi(a|s)/pi_old(a|s)`, its gradient handed to the network through the Gaussian mean or the
+//!      logits; `log_std` has its own Adam;
+//!    - the critics regress on their returns;
+//!    - the epochs stop early once the approximate KL exceeds `1.5 * target_kl`.
+//! 4. PPO-Lag: `lambda_c <- max(0, lambda_c + lag_lr (J_c - cost_limit))`, `J_c` the mean episode
+//!    cost of the episodes that ended in the rollout.
+//!
+//! Optionally (`bc_warm_start`) the actor starts from behaviour cloning on that many steps of the
+//! environment's default (privileged) expert, and the critic is fitted before PPO moves the
+//! actor: MultiRoom's reward is too sparse for PPO from scratch on 2 cores.
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use aim_envs::registry::{self, MakeOptions};
+use aim_envs::{Env, Metrics};
+use rayon::prelude::*;
+
+use crate::agent::{encode_obs, Spaces};
+use crate::error::TrainError;
+use crate::neural_expert::{normal, Actor, ExpertMeta, NeuralPolicy, ObsNorm, FORMAT};
+use crate::nets::{AdamConfig, Categorical, CnnConfig, GridCnn, MlpConfig, OptimizerState, PolicyMlp, SplitMix64, UniformRng, ValueMlp};
+use crate::state::write_atomic;
+
+/// Which objective.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum PpoAlgo {
+    /// PPO on the reward.
+    Ppo,
+    /// PPO-Lagrangian: reward, with a learned multiplier on the cost above `cost_limit`.
+    PpoLag,
+}
+
+impl PpoAlgo {
+    pub fn name(self) -> &'static str {
+        match self {
+            PpoAlgo::Ppo => "ppo",
+            PpoAlgo::PpoLag => "ppo-lag",
+        }
+    }
+}
+
+/// Everything that fixes a training run (written to `config.toml`).
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PpoConfig {
+    pub env: String,
+    /// Training environment options (MetaDrive: which maps).
+    pub train_env: MakeOptions,
+    /// Evaluation environment options (MetaDrive: the test split).
+    pub eval_env: MakeOptions,
+    pub algo: PpoAlgo,
+    /// Environment steps to train for.
+    pub steps: u64,
+    pub seed: u64,
+    pub n_envs: usize,
+    /// Steps per environment per rollout.
+    pub n_steps: usize,
+    pub epochs: usize,
+    pub minibatch: usize,
+    pub lr: f32,
+    pub gamma: f32,
+    pub gae_lambda: f32,
+    pub clip: f32,
+    pub ent_coef: f32,
+    pub target_kl: f32,
+    /// MLP hidden widths (vector observations).
+    pub hidden: Vec<usize>,
+    pub init_log_std: f32,
+    pub obs_norm: bool,
+    pub reward_scale: bool,
+    /// PPO-Lag: the episode cost allowed.
+    pub cost_limit: f64,
+    /// PPO-Lag: step size of the multiplier.
+    pub lag_lr: f64,
+    /// Behaviour cloning on this many steps of the default expert before PPO (0: none).
+    pub bc_warm_start: u64,
+    /// Then this many DAgger rounds of as many steps each (the policy drives, the expert labels).
+    #[serde(default)]
+    pub dagger_rounds: u64,
+    /// Evaluate (and checkpoint) every this many environment steps.
+    pub eval_every: u64,
+    pub eval_episodes: u64,
+    /// First evaluation seed (MetaDrive: the test split's first map).
+    pub eval_seed_start: u64,
+    /// Steps the agent may stand still short of the goal before an episode counts as stalled.
+    pub stall_steps: usize,
+    /// The command line, for the expert file.
+    #[serde(default)]
+    pub command: String,
+}
+
+impl PpoConfig {
+    /// The defaults for `env` (MetaDrive: 16 x 256 steps, 5 epochs, [128, 128], normalised
+    /// observations and scaled rewards, maps 2000-6999, disjoint from AIM's train and test maps;
+    /// MiniGrid: the paper's CNN, 16 x 128 steps, 4 epochs, entropy 0.01).
+    pub fn for_env(env: &str, algo: PpoAlgo, steps: u64, seed: u64) -> Result<Self, TrainError> {
+        let spec = registry::spec(env)?;
+        let eval_env = spec.eval_options();
+        let md = spec.is_metadrive();
+        let mut train_env = spec.train_options();
+        if spec.has_splits() {
+            train_env.split = None;
+            train_env.scenario_seeds = Some((2000, 6999));
+        }
+        Ok(Self {
+            env: env.to_string(),
+            eval_seed_start: spec.first_scenario_seed(&eval_env).max(if md { 0 } else { 1_000_000 }),
+            train_env,
+            eval_env,
+            algo,
+            steps,
+            seed,
+            n_envs: 16,
+            n_steps: if md { 256 } else { 128 },
+            epochs: if md { 5 } else { 4 },
+            minibatch: if md { 1024 } else { 256 },
+            lr: 3e-4,
+            gamma: 0.99,
+            gae_lambda: 0.95,
+            clip: 0.2,
+            ent_coef: if md { 0.0 } else { 0.01 },
+            target_kl: 0.02,
+            hidden: vec![128, 128],
+            init_log_std: -0.5,
+            obs_norm: md,
+            reward_scale: md,
+            cost_limit: 3.0,
+            lag_lr: 0.005,
+            bc_warm_start: 0,
+            dagger_rounds: 0,
+            eval_every: if md { 200_000 } else { 100_000 },
+            eval_episodes: 50,
+            stall_steps: 100,
+            command: String::new(),
+        })
+    }
+
+    /// Checks the values.
+    pub fn validate(&self) -> Result<(), TrainError> {
+        let bad = |k: &str, why: &str| Err(TrainError::Config(format!("`{k}` {why}")));
+        if self.steps == 0 {
+            return bad("steps", "must be at least 1");
+        }
+        if self.n_envs == 0 || self.n_steps == 0 || self.epochs == 0 || self.minibatch == 0 {
+            return bad("n_envs, n_steps, epochs and minibatch", "must be at least 1");
+        }
+        if !(self.lr > 0.0 && self.lr <= 1.0) {
+            return bad("lr", "must lie in (0, 1]");
+        }
+        if !(0.0..=1.0).contains(&self.gamma) || !(0.0..=1.0).contains(&self.gae_lambda) {
+            return bad("gamma and gae_lambda", "must lie in [0, 1]");
+        }
+        if !(self.clip > 0.0) || !(self.target_kl > 0.0) || self.ent_coef < 0.0 {
+            return bad("clip, target_kl, ent_coef", "clip and target_kl must be positive, ent_coef not negative");
+        }
+        if self.eval_every == 0 || self.eval_episodes == 0 {
+            return bad("eval_every and eval_episodes", "must be at least 1");
+        }
+        if self.hidden.is_empty() || self.hidden.contains(&0) {
+            return bad("hidden", "must list positive widths");
+        }
+        Ok(())
+    }
+}
+
+/// A critic over either observation kind.
+#[derive(Clone)]
+enum Critic {
+    Mlp(ValueMlp),
+    Cnn(GridCnn),
+}
+
+impl Critic {
+    fn new(spaces: &Spaces, cfg: &PpoConfig, seed: u64) -> Self {
+        match spaces.grid_channels {
+            Some(c) => Critic::Cnn(GridCnn::new(&CnnConfig::new(c, 1).with_lr(cfg.lr), seed)),
+            None => Critic::Mlp(ValueMlp::new(&MlpConfig::new(spaces.obs_dim, 1).with_hidden(&cfg.hidden).with_lr(cfg.lr), seed)),
+        }
+    }
+    fn values(&self, x: &[f32]) -> Vec<f32> {
+        match self {
+            Critic::Mlp(n) => n.forward(x),
+            Critic::Cnn(n) => n.forward(x),
+        }
+    }
+    fn fit(&mut self, x: &[f32], targets: &[f32]) -> f32 {
+        match self {
+            Critic::Mlp(n) => n.regression_step(x, targets),
+            Critic::Cnn(n) => n.value_step(x, targets),
+        }
+    }
+    fn snapshot(&self) -> Result<(Vec<f32>, OptimizerState), TrainError> {
+        Ok(match self {
+            Critic::Mlp(n) => n.snapshot()?,
+            Critic::Cnn(n) => n.snapshot()?,
+        })
+    }
+    fn restore(&mut self, p: &[f32], o: &OptimizerState) -> Result<(), TrainError> {
+        match self {
+            Critic::Mlp(n) => n.restore(p, o)?,
+            Critic::Cnn(n) => n.restore(p, o)?,
+        }
+        Ok(())
+    }
+}
+
+/// Adam on a plain vector (the Gaussian's `log_std`), PyTorch's update.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+struct VecAdam {
+    m: Vec<f32>,
+    v: Vec<f32>,
+    t: i32,
+}
+
+impl VecAdam {
+    fn step(&mut self, x: &mut [f32], g: &[f32], cfg: &AdamConfig) {
+        self.t += 1;
+        let (b1, b2) = (cfg.beta1, cfg.beta2);
+        let (c1, c2) = (1.0 - b1.powi(self.t), 1.0 - b2.powi(self.t));
+        for i in 0..x.len() {
+            self.m[i] = b1 * self.m[i] + (1.0 - b1) * g[i];
+            self.v[i] = b2 * self.v[i] + (1.0 - b2) * g[i] * g[i];
+            x[i] -= cfg.lr * (self.m[i] / c1) / ((self.v[i] / c2).sqrt() + cfg.eps);
+        }
+    }
+}
+
+/// Running variance of a scalar (the discounted return, for reward scaling).
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+struct RunningVar {
+    mean: f64,
+    var: f64,
+    count: f64,
+}
+
+impl RunningVar {
+    fn update(&mut self, xs: &[f64]) {
+        let n = xs.len() as f64;
+        if n == 0.0 {
+            return;
+        }
+        let bm = xs.iter().sum::<f64>() / n;
+        let bv = xs.iter().map(|x| (x - bm).powi(2)).sum::<f64>() / n;
+        let tot = self.count + n;
+        let d = bm - self.mean;
+        self.mean += d * n / tot;
+        self.var = (self.var * self.count + bv * n + d * d * self.count * n / tot) / tot;
+        self.count = tot;
+    }
+}
+
+/// One environment of the vector, with what resuming needs to rebuild it.
+struct Slot {
+    env: Box<dyn Env>,
+    obs: Vec<f32>,
+    rng: SplitMix64,
+    episode_seed: u64,
+    episode_actions: Vec<Vec<f32>>,
+    ret: f64,
+    cost: f64,
+    len: usize,
+    /// Discounted return so far (reward scaling).
+    disc_ret: f64,
+}
+
+/// What the resumable state of a slot holds.
+#[derive(serde::Serialize, serde::Deserialize)]
+struct SlotState {
+    rng: SplitMix64,
+    episode_seed: u64,
+    episode_actions: Vec<Vec<f32>>,
+    ret: f64,
+    cost: f64,
+    len: usize,
+    disc_ret: f64,
+}
+
+/// Figures of a finished training episode.
+#[derive(Debug, Clone, Copy)]
+struct EpisodeEnd {
+    ret: f64,
+    cost: f64,
+    len: usize,
+    success: bool,
+}
+
+/// One row of `metrics.csv`: per update, with the evaluation where one ran.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct PpoRow {
+    pub steps: u64,
+    pub episodes: u64,
+    #[serde(with = "nan_as_null")]
+    pub train_return: f64,
+    #[serde(with = "nan_as_null")]
+    pub train_cost: f64,
+    #[serde(with = "nan_as_null")]
+    pub train_success: f64,
+    #[serde(with = "nan_as_null")]
+    pub train_length: f64,
+    pub lagrange: f64,
+    pub policy_loss: f64,
+    pub value_loss: f64,
+    pub approx_kl: f64,
+    pub entropy: f64,
+    pub eval: Option<ExpertEval>,
+    pub wall_s: f64,
+}
+
+impl PpoRow {
+    const HEADER: &'static str = "steps,episodes,train_return,train_cost,train_success,train_length,lagrange,policy_loss,value_loss,approx_kl,entropy,eval_success,eval_return,eval_cost,eval_route_completion,eval_crash_rate,eval_stall_rate,wall_s";
+
+    fn line(&self) -> String {
+        let e = |f: &dyn Fn(&ExpertEval) -> f64| self.eval.as_ref().map_or(String::new(), |v| format!("{:.4}", f(v)));
+        format!(
+            "{},{},{:.4},{:.4},{:.4},{:.1},{:.4},{:.5},{:.5},{:.5},{:.4},{},{},{},{},{},{},{:.1}",
+            self.steps,
+            self.episodes,
+            self.train_return,
+            self.train_cost,
+            self.train_success,
+            self.train_length,
+            self.lagrange,
+            self.policy_loss,
+            self.value_loss,
+            self.approx_kl,
+            self.entropy,
+            e(&|v| v.success_rate),
+            e(&|v| v.mean_return),
+            e(&|v| v.mean_cost),
+            self.eval.as_ref().and_then(|v| v.route_completion).map_or(String::new(), |r| format!("{r:.4}")),
+            self.eval.as_ref().and_then(|v| v.crash_rate).map_or(String::new(), |r| format!("{r:.4}")),
+            e(&|v| v.stall_rate),
+            self.wall_s
+        )
+    }
+}
+
+/// An expert's figures alone on the evaluation episodes.
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct ExpertEval {
+    pub episodes: u64,
+    pub success_rate: f64,
+    pub mean_return: f64,
+    pub mean_cost: f64,
+    pub mean_length: f64,
+    pub route_completion: Option<f64>,
+    pub crash_rate: Option<f64>,
+    /// Episodes where it stood still for `stall_steps`+ steps short of the goal (MetaDrive:
+    /// below 1 km/h; MiniGrid: on one cell).
+    pub stall_rate: f64,
+}
+
+/// Runs `act` alone for `episodes` episodes with seeds `seed..`, counting stalls.
+pub fn evaluate_policy(env: &mut dyn Env, act: &mut dyn FnMut(&[f32]) -> Vec<f32>, spaces: &Spaces, episodes: u64, seed: u64, stall_steps: usize) -> Result<ExpertEval, TrainError> {
+    let mut r = ExpertEval { episodes, ..ExpertEval::default() };
+    let (mut route, mut crash, mut drive) = (0.0, 0u64, false);
+    for i in 0..episodes {
+        let (mut obs, _) = env.reset(Some(seed + i));
+        let (mut still, mut stalled, mut crashed, mut last_pos) = (0usize, false, false, None);
+        loop {
+            let a = act(&encode_obs(&obs));
+            let step = env.step(&spaces.to_action(&a))?;
+            r.mean_return += step.reward;
+            r.mean_cost += step.info.cost;
+            r.mean_length += 1.0;
+            let standing = match &step.info.metrics {
+                Metrics::MetaDrive(m) => {
+                    drive = true;
+                    crashed |= m.crash_vehicle || m.crash_object;
+                    m.speed_kmh < 1.0
+                }
+                Metrics::MiniGrid(m) => {
+                    let same = last_pos == Some(m.agent_pos);
+                    last_pos = Some(m.agent_pos);
+                    same
+                }
+                _ => false,
+            };
+            still = if standing { still + 1 } else { 0 };
+            stalled |= still >= stall_steps && !step.info.success;
+            if step.info.success {
+                r.success_rate += 1.0;
+            }
+            if step.done() {
+                if let Metrics::MetaDrive(m) = &step.info.metrics {
+                    route += m.route_completion;
+                }
+                break;
+            }
+            obs = step.obs;
+        }
+        r.stall_rate += stalled as u8 as f64;
+        crash += crashed as u64;
+    }
+    let n = episodes.max(1) as f64;
+    for v in [&mut r.success_rate, &mut r.mean_return, &mut r.mean_cost, &mut r.mean_length, &mut r.stall_rate] {
+        *v /= n;
+    }
+    if drive {
+        r.route_completion = Some(route / n);
+        r.crash_rate = Some(crash as f64 / n);
+    }
+    Ok(r)
+}
+
+/// The resumable state of a training run (`state/state.json`).
+#[derive(serde::Serialize, serde::Deserialize)]
+struct PpoState {
+    steps: u64,
+    episodes: u64,
+    actor: (Vec<f32>, OptimizerState),
+    log_std: Vec<f32>,
+    log_std_adam: VecAdam,
+    critic: (Vec<f32>, OptimizerState),
+    cost_critic: Option<(Vec<f32>, OptimizerState)>,
+    obs_norm: Option<ObsNorm>,
+    ret_var: RunningVar,
+    lagrange: f64,
+    rng: SplitMix64,
+    slots: Vec<SlotState>,
+    rows: Vec<PpoRow>,
+    best: Option<(f64, f64)>,
+    next_eval: u64,
+    wall_s: f64,
+}
+
+/// Progress reported to the caller after every update.
+pub struct Progress<'a> {
+    pub steps: u64,
+    pub total: u64,
+    pub row: &'a PpoRow,
+}
+
+/// A PPO training run writing into `dir`.
+pub struct PpoRun {
+    cfg: PpoConfig,
+    spaces: Spaces,
+    dir: PathBuf,
+    slots: Vec<Slot>,
+    eval_env: Box<dyn Env>,
+    actor: Actor,
+    log_std_adam: VecAdam,
+    critic: Critic,
+    cost_critic: Option<Critic>,
+    obs_norm: Option<ObsNorm>,
+    ret_var: RunningVar,
+    lagrange: f64,
+    rng: SplitMix64,
+    steps: u64,
+    episodes: u64,
+    rows: Vec<PpoRow>,
+    /// Best evaluation so far: (success, -cost).
+    best: Option<(f64, f64)>,
+    next_eval: u64,
+    wall_offset: f64,
+}
+
+fn io<'a>(what: &'static str, path: &'a Path) -> impl FnOnce(std::io::Error) -> TrainError + 'a {
+    move |error| TrainError::Io { what, path: path.to_path_buf(), error }
+}
+
+impl PpoRun {
+    /// A fresh run (the directory is created; it must not hold a run already).
+    pub fn new(cfg: PpoConfig, dir: &Path) -> Result<Self, TrainError> {
+        cfg.validate()?;
+        let probe = registry::make_with(&cfg.env, &cfg.train_env)?;
+        let spaces = Spaces::new(&probe.observation_space(), &probe.action_space())?;
+        let seed = cfg.seed;
+        let mut slots = Vec::with_capacity(cfg.n_envs);
+        for i in 0..cfg.n_envs {
+            let mut rng = SplitMix64::new(aim_envs::rng::splitmix64(seed.wrapping_mul(1000).wrapping_add(i as u64) ^ 0x9905));
+            let episode_seed = rng.next_u64() >> 1;
+            let mut env = registry::make_with(&cfg.env, &cfg.train_env)?;
+            let (obs, _) = env.reset(Some(episode_seed));
+            slots.push(Slot { env, obs: encode_obs(&obs), rng, episode_seed, episode_actions: Vec::new(), ret: 0.0, cost: 0.0, len: 0, disc_ret: 0.0 });
+        }
+        let actor = match spaces.n_actions {
+            Some(n) => Actor::Categorical(GridCnn::new(&CnnConfig::new(spaces.grid_channels.expect("grid"), n).with_lr(cfg.lr), aim_envs::rng::splitmix64(seed ^ 0xAC7))),
+            None => Actor::Gaussian {
+                net: PolicyMlp::new(&MlpConfig::new(spaces.obs_dim, spaces.act_dim).with_hidden(&cfg.hidden).with_lr(cfg.lr), aim_envs::rng::splitmix64(seed ^ 0xAC7)),
+                log_std: vec![cfg.init_log_std; spaces.act_dim],
+            },
+        };
+        let critic = Critic::new(&spaces, &cfg, aim_envs::rng::splitmix64(seed ^ 0xC217));
+        let cost_critic = (cfg.algo == PpoAlgo::PpoLag).then(|| Critic::new(&spaces, &cfg, aim_envs::rng::splitmix64(seed ^ 0xC057)));
+        let eval_env = registry::make_with(&cfg.env, &cfg.eval_env)?;
+        Ok(Self {
+            log_std_adam: VecAdam { m: vec![0.0; spaces.act_dim], v: vec![0.0; spaces.act_dim], t: 0 },
+            obs_norm: cfg.obs_norm.then(|| ObsNorm::new(spaces.obs_dim)),
+            ret_var: RunningVar { mean: 0.0, var: 1.0, count: 1e-4 },
+            rng: SplitMix64::new(aim_envs::rng::splitmix64(seed ^ 0x5B0FF1E)),
+            next_eval: cfg.eval_every,
+            cfg,
+            spaces,
+            dir: dir.to_path_buf(),
+            slots,
+            eval_env,
+            actor,
+            critic,
+            cost_critic,
+            lagrange: 0.0,
+            steps: 0,
+            episodes: 0,
+            rows: Vec::new(),
+            best: None,
+            wall_offset: 0.0,
+        })
+    }
+
+    /// Reopens a run from its directory's `config.toml` and `state/`.
+    pub fn resume(dir: &Path) -> Result<Self, TrainError> {
+        let cpath = dir.join("config.toml");
+        let text = std::fs::read_to_string(&cpath).map_err(io("cannot read", &cpath))?;
+        let cfg: PpoConfig = toml::from_str(&text).map_err(|e| TrainError::Config(format!("`{}`: {e}", cpath.display())))?;
+        let spath = dir.join("state").join("state.json");
+        let text = std::fs::read_to_string(&spath).map_err(io("cannot read", &spath))?;
+        let st: PpoState = serde_json::from_str(&text).map_err(|e| TrainError::Run(format!("`{}` is malformed: {e}", spath.display())))?;
+        let mut run = Self::new(cfg, dir)?;
+        if st.slots.len() != run.slots.len() {
+            return Err(TrainError::Run(format!("`{}` holds {} environments, the config {}", spath.display(), st.slots.len(), run.slots.len())));
+        }
+        match &mut run.actor {
+            Actor::Gaussian { net, log_std } => {
+                net.restore(&st.actor.0, &st.actor.1)?;
+                *log_std = st.log_std.clone();
+            }
+            Actor::Categorical(net) => net.restore(&st.actor.0, &st.actor.1)?,
+        }
+        run.critic.restore(&st.critic.0, &st.critic.1)?;
+        if let (Some(c), Some(s)) = (&mut run.cost_critic, &st.cost_critic) {
+            c.restore(&s.0, &s.1)?;
+        }
+        for (slot, s) in run.slots.iter_mut().zip(st.slots) {
+            let (mut obs, _) = slot.env.reset(Some(s.episode_seed));
+            for a in &s.episode_actions {
+                let step = slot.env.step(&run.spaces.to_action(&clip_action(a, &run.spaces)))?;
+                if step.done() {
+                    return Err(TrainError::Run("a saved episode ends before its last saved action: the state does not fit this environment".into()));
+                }
+                obs = step.obs;
+            }
+            slot.obs = encode_obs(&obs);
+            (slot.rng, slot.episode_seed, slot.episode_actions) = (s.rng, s.episode_seed, s.episode_actions);
+            (slot.ret, slot.cost, slot.len, slot.disc_ret) = (s.ret, s.cost, s.len, s.disc_ret);
+        }
+        run.log_std_adam = st.log_std_adam;
+        run.obs_norm = st.obs_norm;
+        run.ret_var = st.ret_var;
+        run.lagrange = st.lagrange;
+        run.rng = st.rng;
+        run.steps = st.steps;
+        run.episodes = st.episodes;
+        run.rows = st.rows;
+        run.best = st.best;
+        run.next_eval = st.next_eval;
+        run.wall_offset = st.wall_s;
+        Ok(run)
+    }
+
+    pub fn config(&self) -> &PpoConfig {
+        &self.cfg
+    }
+
+    pub fn steps(&self) -> u64 {
+        self.steps
+    }
+
+    /// The current policy as an expert file's content.
+    pub fn policy(&self) -> NeuralPolicy {
+        let (hidden, channels, act_dim, n_actions) = match &self.actor {
+            Actor::Gaussian { .. } => (self.cfg.hidden.clone(), None, Some(self.spaces.act_dim), None),
+            Actor::Categorical(_) => (Vec::new(), self.spaces.grid_channels, None, self.spaces.n_actions),
+        };
+        NeuralPolicy {
+            meta: ExpertMeta {
+                format: FORMAT.into(),
+                env: self.cfg.env.clone(),
+                obs_dim: self.spaces.obs_dim,
+                act_dim,
+                n_actions,
+                hidden,
+                channels,
+                actions: self.cfg.train_env.actions,
+                algo: self.cfg.algo.name().into(),
+                steps: self.steps,
+                seed: self.cfg.seed,
+                command: self.cfg.command.clone(),
+                figures: serde_json::Value::Null,
+            },
+            actor: self.actor.clone(),
+            norm: self.obs_norm.as_ref().map(|n| (n.mean.iter().map(|&v| v as f32).collect(), n.var.iter().map(|&v| v as f32).collect())),
+        }
+    }
+
+    /// Normalises a batch of encoded observations for the networks.
+    fn input(&self, raw: &[f32]) -> Vec<f32> {
+        let mut x = raw.to_vec();
+        if let Some(n) = &self.obs_norm {
+            n.apply(&mut x);
+        }
+        x
+    }
+
+    /// Behaviour cloning on `n` steps of the environment's default (privileged) expert acting
+    /// alone, then `dagger_rounds` rounds of DAgger (Ross et al. 2011): the cloned policy drives
+    /// `n` more steps, the expert labels every state, and the policy is trained on everything
+    /// gathered. Each round's figures go to `warm_start.csv`. The critics are then fitted on the
+    /// policy's own rollouts while the actor is held (the first updates of [`Self::run`]).
+    fn bc_warm_start(&mut self, n: u64) -> Result<(), TrainError> {
+        let mut env = registry::make_with(&self.cfg.env, &self.cfg.train_env)?;
+        let mut expert = aim_envs::make_expert(&*env, None, self.cfg.seed)?;
+        let (mut obs_buf, mut act_buf) = (Vec::new(), Vec::new());
+        let mut seed = aim_envs::rng::splitmix64(self.cfg.seed ^ 0xB0C);
+        let (od, ad) = (self.spaces.obs_dim, self.spaces.act_dim);
+        let mut log = String::from("round,rows,bc_loss,eval_success,eval_cost,eval_route_completion\n");
+        for round in 0..=self.cfg.dagger_rounds {
+            let policy = self.policy();
+            let (mut obs, _) = env.reset(Some(seed >> 1));
+            let first = obs_buf.len() / od;
+            for _ in 0..n {
+                let a_h = expert.act(&*env, &obs)?;
+                let o = encode_obs(&obs);
+                let a = if round == 0 { a_h.clone() } else { self.spaces.to_action(&clip_action(&policy.act(&o, None), &self.spaces)) };
+                obs_buf.extend(o);
+                act_buf.extend(self.spaces.from_action(&a_h));
+                let step = env.step(&a)?;
+                obs = if step.done() {
+                    seed = aim_envs::rng::splitmix64(seed);
+                    env.reset(Some(seed >> 1)).0
+                } else {
+                    step.obs
+                };
+            }
+            if let Some(norm) = &mut self.obs_norm {
+                norm.update(&obs_buf[first * od..]);
+            }
+            let x = self.input(&obs_buf);
+            let rows = obs_buf.len() / od;
+            let batch = self.cfg.minibatch.min(rows).max(1);
+            let updates = (n as usize * 50 / batch).max(5000);
+            let mut loss = 0.0f64;
+            for _ in 0..updates {
+                let idx: Vec<usize> = (0..batch).map(|_| (self.rng.next_u64() % rows as u64) as usize).collect();
+                let xb: Vec<f32> = idx.iter().flat_map(|&i| x[i * od..(i + 1) * od].iter().copied()).collect();
+                let ab: Vec<f32> = idx.iter().flat_map(|&i| act_buf[i * ad..(i + 1) * ad].iter().copied()).collect();
+                loss += match &mut self.actor {
+                    Actor::Gaussian { net, .. } => net.bc_step(&xb, &ab),
+                    Actor::Categorical(net) => {
+                        let labels: Vec<usize> = ab.iter().map(|&a| a as usize).collect();
+                        net.bc_step(&xb, &labels)
+                    }
+                } as f64;
+            }
+            let e = self.evaluate()?;
+            log.push_str(&format!("{round},{rows},{:.5},{:.4},{:.4},{}\n", loss / updates as f64, e.success_rate, e.mean_cost, e.route_completion.map_or(String::new(), |r| format!("{r:.4}"))));
+            write_atomic(&self.dir.join("warm_start.csv"), log.as_bytes())?;
+        }
+        Ok(())
+    }
+
+    /// Trains to `cfg.steps`, saving and evaluating as configured. `progress` is called after
+    /// every update; returning false stops the run after saving its state (resume later).
+    pub fn run(&mut self, progress: &mut dyn FnMut(Progress) -> bool) -> Result<(), TrainError> {
+        let start = std::time::Instant::now();
+        let mut critic_warmup = 0u32;
+        if self.steps == 0 {
+            std::fs::create_dir_all(self.dir.join("state")).map_err(io("cannot create", &self.dir))?;
+            std::fs::create_dir_all(self.dir.join("checkpoints")).map_err(io("cannot create", &self.dir))?;
+            write_atomic(&self.dir.join("config.toml"), toml::to_string(&self.cfg).expect("config serialises").as_bytes())?;
+            if self.cfg.bc_warm_start > 0 {
+                self.bc_warm_start(self.cfg.bc_warm_start)?;
+                critic_warmup = 3;
+            }
+        }
+        while self.steps < self.cfg.steps {
+            let mut row = self.update(critic_warmup > 0)?;
+            critic_warmup = critic_warmup.saturating_sub(1);
+            row.wall_s = self.wall_offset + start.elapsed().as_secs_f64();
+            if self.steps >= self.next_eval || self.steps >= self.cfg.steps {
+                let e = self.evaluate()?;
+                row.eval = Some(e);
+                self.next_eval = (self.steps / self.cfg.eval_every + 1) * self.cfg.eval_every;
+                let policy = self.policy();
+                let bytes = policy.to_bytes();
+                write_atomic(&self.dir.join("checkpoints").join(format!("expert-{:09}.safetensors", self.steps)), &bytes)?;
+                let key = (e.success_rate, -e.mean_cost);
+                if self.best.is_none_or(|b| key > b) {
+                    self.best = Some(key);
+                    write_atomic(&self.dir.join("best.safetensors"), &bytes)?;
+                }
+                write_atomic(&self.dir.join("expert.safetensors"), &bytes)?;
+            }
+            self.rows.push(row.clone());
+            self.write_metrics()?;
+            let keep_going = progress(Progress { steps: self.steps, total: self.cfg.steps, row: &row });
+            if row.eval.is_some() || !keep_going || self.steps >= self.cfg.steps {
+                self.save_state(row.wall_s)?;
+            }
+            if !keep_going {
+                return Err(TrainError::Interrupted);
+            }
+        }
+        Ok(())
+    }
+
+    fn write_metrics(&self) -> Result<(), TrainError> {
+        let mut out = String::from(PpoRow::HEADER);
+        out.push('\n');
+        for r in &self.rows {
+            out.push_str(&r.line());
+            out.push('\n');
+        }
+        write_atomic(&self.dir.join("metrics.csv"), out.as_bytes())
+    }
+
+    fn save_state(&self, wall_s: f64) -> Result<(), TrainError> {
+        let actor = match &self.actor {
+            Actor::Gaussian { net, .. } => net.snapshot()?,
+            Actor::Categorical(net) => net.snapshot()?,
+        };
+        let log_std = match &self.actor {
+            Actor::Gaussian { log_std, .. } => log_std.clone(),
+            Actor::Categorical(_) => Vec::new(),
+        };
+        let st = PpoState {
+            steps: self.steps,
+            episodes: self.episodes,
+            actor,
+            log_std,
+            log_std_adam: self.log_std_adam.clone(),
+            critic: self.critic.snapshot()?,
+            cost_critic: self.cost_critic.as_ref().map(|c| c.snapshot()).transpose()?,
+            obs_norm: self.obs_norm.clone(),
+            ret_var: self.ret_var.clone(),
+            lagrange: self.lagrange,
+            rng: self.rng.clone(),
+            slots: self
+                .slots
+                .iter()
+                .map(|s| SlotState { rng: s.rng.clone(), episode_seed: s.episode_seed, episode_actions: s.episode_actions.clone(), ret: s.ret, cost: s.cost, len: s.len, disc_ret: s.disc_ret })
+                .collect(),
+            rows: self.rows.clone(),
+            best: self.best,
+            next_eval: self.next_eval,
+            wall_s,
+        };
+        let mut w = std::io::BufWriter::new(Vec::new());
+        serde_json::to_writer(&mut w, &st).expect("state serialises");
+        w.flush().expect("in memory");
+        write_atomic(&self.dir.join("state").join("state.json"), &w.into_inner().expect("in memory"))
+    }
+
+    /// The current policy alone, deterministic, on the evaluation episodes.
+    pub fn evaluate(&mut self) -> Result<ExpertEval, TrainError> {
+        let policy = self.policy();
+        let (episodes, seed, stall) = (self.cfg.eval_episodes, self.cfg.eval_seed_start, self.cfg.stall_steps);
+        evaluate_policy(&mut *self.eval_env, &mut |o| policy.act(o, None), &self.spaces, episodes, seed, stall)
+    }
+
+    /// One rollout and one PPO update (steps 1-4 of the module documentation). `hold_actor`:
+    /// fit the critics only.
+    fn update(&mut self, hold_actor: bool) -> Result<PpoRow, TrainError> {
+        let (n_envs, n_steps) = (self.cfg.n_envs, self.cfg.n_steps);
+        let (od, ad) = (self.spaces.obs_dim, self.spaces.act_dim);
+        let total = n_envs * n_steps;
+        let mut obs = Vec::with_capacity(total * od);
+        let mut acts = Vec::with_capacity(total * ad);
+        let (mut logp, mut vals, mut cvals) = (Vec::with_capacity(total), Vec::with_capacity(total), Vec::with_capacity(total));
+        let (mut rews, mut costs, mut dones) = (vec![0.0f32; total], vec![0.0f32; total], vec![false; total]);
+        let mut boot = vec![0.0f32; total];
+        let mut ends: Vec<EpisodeEnd> = Vec::new();
+        let gamma = self.cfg.gamma;
+        // 1. Rollout.
+        for t in 0..n_steps {
+            let raw: Vec<f32> = self.slots.iter().flat_map(|s| s.obs.iter().copied()).collect();
+            if let Some(n) = &mut self.obs_norm {
+                n.update(&raw);
+            }
+            let x = self.input(&raw);
+            let v = self.critic.values(&x);
+            let cv = self.cost_critic.as_ref().map(|c| c.values(&x));
+            let (a, lp) = self.sample(&x);
+            let spaces = self.spaces.clone();
+            let results: Vec<Result<(f64, f64, bool, bool, bool, Option<Vec<f32>>), TrainError>> = self
+                .slots
+                .par_iter_mut()
+                .enumerate()
+                .map(|(i, s)| {
+                    let ai = a[i * ad..(i + 1) * ad].to_vec();
+                    let step = s.env.step(&spaces.to_action(&clip_action(&ai, &spaces)))?;
+                    s.episode_actions.push(ai);
+                    s.ret += step.reward;
+                    s.cost += step.info.cost;
+                    s.len += 1;
+                    let (term, trunc, success) = (step.terminated, step.truncated, step.info.success);
+                    let final_obs = (trunc && !term).then(|| encode_obs(&step.obs));
+                    if step.done() {
+                        s.episode_seed = s.rng.next_u64() >> 1;
+                        s.obs = encode_obs(&s.env.reset(Some(s.episode_seed)).0);
+                        s.episode_actions.clear();
+                    } else {
+                        s.obs = encode_obs(&step.obs);
+                    }
+                    Ok((step.reward, step.info.cost, term, trunc, success, final_obs))
+                })
+                .collect();
+            let mut rets = Vec::with_capacity(n_envs);
+            for (i, r) in results.into_iter().enumerate() {
+                let (rew, cost, term, trunc, success, final_obs) = r?;
+                let k = t * n_envs + i;
+                let s = &mut self.slots[i];
+                s.disc_ret = s.disc_ret * gamma as f64 + rew;
+                rets.push(s.disc_ret);
+                rews[k] = rew as f32;
+                costs[k] = cost as f32;
+                dones[k] = term || trunc;
+                if let Some(fo) = final_obs {
+                    // Truncation: the MDP goes on, so bootstrap from the final state's values
+                    // (the reward critic's in scaled units, added after the scaling below).
+                    let fx = self.input(&fo);
+                    boot[k] = gamma * self.critic.values(&fx)[0];
+                    if let Some(c) = &self.cost_critic {
+                        costs[k] += gamma * c.values(&fx)[0];
+                    }
+                }
+                if term || trunc {
+                    let s = &mut self.slots[i];
+                    ends.push(EpisodeEnd { ret: s.ret, cost: s.cost, len: s.len, success });
+                    s.ret = 0.0;
+                    s.cost = 0.0;
+                    s.len = 0;
+                    s.disc_ret = 0.0;
+                }
+            }
+            if self.cfg.reward_scale {
+                self.ret_var.update(&rets);
+            }
+            obs.extend_from_slice(&x);
+            acts.extend_from_slice(&a);
+            logp.extend(lp);
+            vals.extend(v);
+            if let Some(cv) = cv {
+                cvals.extend(cv);
+            }
+        }
+        self.steps += total as u64;
+        self.episodes += ends.len() as u64;
+        // Reward scaling: divide by the running std of the discounted return.
+        let scale = self.scale() as f32;
+        rews.iter_mut().zip(&boot).for_each(|(r, b)| *r = *r / scale + b);
+        // 2. GAE.
+        let raw_last: Vec<f32> = self.slots.iter().flat_map(|s| s.obs.iter().copied()).collect();
+        let x_last = self.input(&raw_last);
+        let (adv, ret) = gae(&rews, &vals, &dones, &self.critic.values(&x_last), n_envs, gamma, self.cfg.gae_lambda);
+        let cost_gae = self.cost_critic.as_ref().map(|c| gae(&costs, &cvals, &dones, &c.values(&x_last), n_envs, gamma, self.cfg.gae_lambda));
+        // 4 (first, on this rollout's episodes). The multiplier of PPO-Lag.
+        let mean = |f: &dyn Fn(&EpisodeEnd) -> f64| if ends.is_empty() { f64::NAN } else { ends.iter().map(f).sum::<f64>() / ends.len() as f64 };
+        let ep_cost = mean(&|e| e.cost);
+        if self.cfg.algo == PpoAlgo::PpoLag && !ends.is_empty() {
+            self.lagrange = (self.lagrange + self.cfg.lag_lr * (ep_cost - self.cfg.cost_limit)).max(0.0);
+        }
+        // 3. Epochs over minibatches.
+        let a_r = normalise(&adv);
+        let a_total: Vec<f32> = match &cost_gae {
+            Some((ac, _)) => {
+                let mc = ac.iter().sum::<f32>() / ac.len() as f32;
+                let l = self.lagrange as f32;
+                a_r.iter().zip(ac).map(|(r, c)| (r - l * (c - mc)) / (1.0 + l)).collect()
+            }
+            None => a_r,
+        };
+        let mb = self.cfg.minibatch.min(total);
+        let (mut pl, mut vl, mut kl_sum, mut ent_sum, mut n_mb) = (0.0f64, 0.0f64, 0.0f64, 0.0f64, 0usize);
+        let mut order: Vec<usize> = (0..total).collect();
+        'epochs: for _ in 0..self.cfg.epochs {
+            for i in (1..total).rev() {
+                let j = (self.rng.next_u64() % (i as u64 + 1)) as usize;
+                order.swap(i, j);
+            }
+            let mut epoch_kl = (0.0f64, 0usize);
+            for chunk in order.chunks(mb) {
+                let xb: Vec<f32> = chunk.iter().flat_map(|&i| obs[i * od..(i + 1) * od].iter().copied()).collect();
+                let ab: Vec<f32> = chunk.iter().flat_map(|&i| acts[i * ad..(i + 1) * ad].iter().copied()).collect();
+                let advb: Vec<f32> = chunk.iter().map(|&i| a_total[i]).collect();
+                let lpb: Vec<f32> = chunk.iter().map(|&i| logp[i]).collect();
+                if !hold_actor {
+                    let (loss, kl, ent) = self.actor_step(&xb, &ab, &advb, &lpb);
+                    pl += loss;
+                    kl_sum += kl;
+                    ent_sum += ent;
+                    epoch_kl.0 += kl;
+                    epoch_kl.1 += 1;
+                }
+                let rb: Vec<f32> = chunk.iter().map(|&i| ret[i]).collect();
+                vl += self.critic.fit(&xb, &rb) as f64;
+                if let (Some(c), Some((_, cret))) = (&mut self.cost_critic, &cost_gae) {
+                    let cb: Vec<f32> = chunk.iter().map(|&i| cret[i]).collect();
+                    c.fit(&xb, &cb);
+                }
+                n_mb += 1;
+            }
+            if epoch_kl.1 > 0 && epoch_kl.0 / epoch_kl.1 as f64 > 1.5 * self.cfg.target_kl as f64 {
+                break 'epochs;
+            }
+        }
+        let n = n_mb.max(1) as f64;
+        let row = PpoRow {
+            steps: self.steps,
+            episodes: self.episodes,
+            train_return: mean(&|e| e.ret),
+            train_cost: ep_cost,
+            train_success: mean(&|e| e.success as u8 as f64),
+            train_length: mean(&|e| e.len as f64),
+            lagrange: self.lagrange,
+            policy_loss: pl / n,
+            value_loss: vl / n,
+            approx_kl: kl_sum / n,
+            entropy: ent_sum / n,
+            eval: None,
+            wall_s: 0.0,
+        };
+        self.check_finite(&row)?;
+        Ok(row)
+    }
+
+    fn scale(&self) -> f64 {
+        if self.cfg.reward_scale {
+            (self.ret_var.var + 1e-8).sqrt()
+        } else {
+            1.0
+        }
+    }
+
+    /// Stops a diverging run: a non-finite loss or weight.
+    fn check_finite(&self, row: &PpoRow) -> Result<(), TrainError> {
+        let diverged = |what: &str, value: f64| TrainError::Diverged { what: what.into(), value, step: self.steps, expert_involved: 0, hint: " (try a lower --lr)".into() };
+        for (what, v) in [("the policy loss", row.policy_loss), ("the value loss", row.value_loss), ("the approximate KL", row.approx_kl)] {
+            if !v.is_finite() || v.abs() > 1e12 {
+                return Err(diverged(what, v));
+            }
+        }
+        let (params, log_std) = match &self.actor {
+            Actor::Gaussian { net, log_std } => (net.params().data, log_std.clone()),
+            Actor::Categorical(net) => (net.params().data, Vec::new()),
+        };
+        if let Some(v) = params.iter().chain(&log_std).find(|v| !v.is_finite()) {
+            return Err(diverged("a policy weight", *v as f64));
+        }
+        Ok(())
+    }
+
+    /// Sampled actions and their log-probabilities for a batch of network inputs.
+    fn sample(&mut self, x: &[f32]) -> (Vec<f32>, Vec<f32>) {
+        let n = self.slots.len();
+        match &self.actor {
+            Actor::Gaussian { net, log_std } => {
+                let mean = net.forward(x);
+                let ad = log_std.len();
+                let mut a = vec![0.0; n * ad];
+                let mut lp = vec![0.0; n];
+                for i in 0..n {
+                    for j in 0..ad {
+                        let e = normal(&mut self.slots[i].rng);
+                        a[i * ad + j] = mean[i * ad + j] + log_std[j].exp() * e;
+                        lp[i] += -0.5 * e * e - log_std[j] - 0.5 * (2.0 * std::f32::consts::PI).ln();
+                    }
+                }
+                (a, lp)
+            }
+            Actor::Categorical(net) => {
+                let logits = net.forward(x);
+                let k = logits.len() / n;
+                let mut a = Vec::with_capacity(n);
+                let mut lp = Vec::with_capacity(n);
+                for i in 0..n {
+                    let c = Categorical::new(&logits[i * k..(i + 1) * k]);
+                    let s = c.sample(&mut self.slots[i].rng);
+                    lp.push(c.log_probs()[s]);
+                    a.push(s as f32);
+                }
+                (a, lp)
+            }
+        }
+    }
+
+    /// One Adam step of the clipped surrogate on a minibatch; returns (loss, approx KL, entropy).
+    fn actor_step(&mut self, x: &[f32], a: &[f32], adv: &[f32], old_lp: &[f32]) -> (f64, f64, f64) {
+        let b = adv.len();
+        let (clip, ent_coef) = (self.cfg.clip, self.cfg.ent_coef);
+        // d loss / d log pi for each sample, from the new log-probability.
+        let surrogate = |lp: f32, i: usize, loss: &mut f64, kl: &mut f64| -> f32 {
+            let ratio = (lp - old_lp[i]).exp();
+            let (u, c) = (ratio * adv[i], ratio.clamp(1.0 - clip, 1.0 + clip) * adv[i]);
+            *loss -= u.min(c) as f64 / b as f64;
+            // KL(old || new) ~ E[(r - 1) - log r] (Schulman's k3 estimator).
+            *kl += ((ratio - 1.0) - (lp - old_lp[i])) as f64 / b as f64;
+            if u <= c {
+                -ratio * adv[i] / b as f32
+            } else {
+                0.0
+            }
+        };
+        let (mut loss, mut kl) = (0.0f64, 0.0f64);
+        match &mut self.actor {
+            Actor::Gaussian { net, log_std } => {
+                let ad = log_std.len();
+                let mean = net.forward(x);
+                let var: Vec<f32> = log_std.iter().map(|l| (2.0 * l).exp()).collect();
+                let mut dy = vec![0.0f32; b * ad];
+                let mut dls = vec![0.0f32; ad];
+                for i in 0..b {
+                    let mut lp = 0.0;
+                    for j in 0..ad {
+                        let d = a[i * ad + j] - mean[i * ad + j];
+                        lp += -0.5 * d * d / var[j] - log_std[j] - 0.5 * (2.0 * std::f32::consts::PI).ln();
+                    }
+                    let g = surrogate(lp, i, &mut loss, &mut kl);
+                    for j in 0..ad {
+                        let d = a[i * ad + j] - mean[i * ad + j];
+                        dy[i * ad + j] = g * d / var[j];
+                        dls[j] += g * (d * d / var[j] - 1.0);
+                    }
+                }
+                let ent: f32 = log_std.iter().map(|l| l + 0.5 * (2.0 * std::f32::consts::PI * std::f32::consts::E).ln()).sum();
+                dls.iter_mut().for_each(|g| *g -= ent_coef);
+                loss -= (ent_coef * ent) as f64;
+                net.output_grad_step(x, &dy);
+                let cfg = AdamConfig { lr: self.cfg.lr, ..AdamConfig::default() };
+                self.log_std_adam.step(log_std, &dls, &cfg);
+                // Keep the spread in a sane range (std between e^-5 and 1).
+                log_std.iter_mut().for_each(|l| *l = l.clamp(-5.0, 0.0));
+                (loss, kl, ent as f64)
+            }
+            Actor::Categorical(net) => {
+                let logits = net.forward(x);
+                let k = logits.len() / b;
+                let mut dy = vec![0.0f32; b * k];
+                let mut ent_total = 0.0f64;
+                for i in 0..b {
+                    let c = Categorical::new(&logits[i * k..(i + 1) * k]);
+                    let (lps, ps) = (c.log_probs(), c.probs());
+                    let ai = a[i] as usize;
+                    let g = surrogate(lps[ai], i, &mut loss, &mut kl);
+                    let h: f32 = -ps.iter().zip(&lps).map(|(p, l)| p * l).sum::<f32>();
+                    ent_total += h as f64;
+                    for j in 0..k {
+                        let onehot = if j == ai { 1.0 } else { 0.0 };
+                        // d(-c_ent H / b)/dz_j = c_ent p_j (log p_j + H) / b.
+                        dy[i * k + j] = g * (onehot - ps[j]) + ent_coef * ps[j] * (lps[j] + h) / b as f32;
+                    }
+                }
+                loss -= ent_coef as f64 * ent_total / b as f64;
+                net.output_grad_step(x, &dy);
+                (loss, kl, ent_total / b as f64)
+            }
+        }
+    }
+}
+
+/// NaN (no episode ended in an update) as JSON `null` and back.
+mod nan_as_null {
+    use serde::{Deserialize, Deserializer, Serializer};
+    pub fn serialize<S: Serializer>(v: &f64, s: S) -> Result<S::Ok, S::Error> {
+        if v.is_finite() {
+            s.serialize_f64(*v)
+        } else {
+            s.serialize_none()
+        }
+    }
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+        Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN))
+    }
+}
+
+/// Clips a continuous action to the action box (the sampled value is kept for the likelihood).
+fn clip_action(a: &[f32], spaces: &Spaces) -> Vec<f32> {
+    if spaces.discrete() {
+        a.to_vec()
+    } else {
+        a.iter().map(|v| v.clamp(-1.0, 1.0)).collect()
+    }
+}
+
+/// Generalised advantage estimation over a rollout laid out `[step][env]`; returns (advantages,
+/// returns = advantages + values).
+fn gae(rews: &[f32], vals: &[f32], dones: &[bool], last: &[f32], n_envs: usize, gamma: f32, lambda: f32) -> (Vec<f32>, Vec<f32>) {
+    let total = rews.len();
+    let n_steps = total / n_envs;
+    let mut adv = vec![0.0f32; total];
+    for e in 0..n_envs {
+        let mut acc = 0.0f32;
+        for t in (0..n_steps).rev() {
+            let k = t * n_envs + e;
+            let next_v = if t + 1 < n_steps { vals[k + n_envs] } else { last[e] };
+            let nonterminal = if dones[k] { 0.0 } else { 1.0 };
+            let delta = rews[k] + gamma * next_v * nonterminal - vals[k];
+            acc = delta + gamma * lambda * nonterminal * acc;
+            adv[k] = acc;
+        }
+    }
+    let ret = adv.iter().zip(vals).map(|(a, v)| a + v).collect();
+    (adv, ret)
+}
+
+fn normalise(x: &[f32]) -> Vec<f32> {
+    let n = x.len().max(1) as f32;
+    let m = x.iter().sum::<f32>() / n;
+    let s = (x.iter().map(|v| (v - m).powi(2)).sum::<f32>() / n).sqrt();
+    x.iter().map(|v| (v - m) / (s + 1e-8)).collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn gae_matches_hand_computation() {
+        // One env, three steps, episode ends after step 1.
+        let (adv, ret) = gae(&[1.0, 0.0, 2.0], &[0.5, 0.2, 0.1], &[false, true, false], &[0.3], 1, 0.9, 0.8);
+        let d2 = 2.0 + 0.9 * 0.3 - 0.1;
+        let d1 = 0.0 - 0.2;
+        let d0 = 1.0 + 0.9 * 0.2 - 0.5;
+        let a1 = d1;
+        let a0 = d0 + 0.9 * 0.8 * a1;
+        for (x, y) in adv.iter().zip([a0, a1, d2]) {
+            assert!((x - y).abs() < 1e-6, "{adv:?}");
+        }
+        assert!((ret[0] - (a0 + 0.5)).abs() < 1e-6);
+    }
+
+    fn tiny(env: &str, algo: PpoAlgo) -> PpoConfig {
+        let mut c = PpoConfig::for_env(env, algo, 1024, 3).unwrap();
+        (c.n_envs, c.n_steps, c.minibatch, c.eval_every, c.eval_episodes) = (4, 64, 64, 512, 2);
+        c.hidden = vec![16, 16];
+        c
+    }
+
+    fn rows_without_wall(dir: &Path) -> Vec<String> {
+        std::fs::read_to_string(dir.join("metrics.csv")).unwrap().lines().map(|l| l.rsplit_once(',').unwrap().0.to_string()).collect()
+    }
+
+    #[test]
+    fn a_stopped_run_resumes_exactly() {
+        for (env, algo) in [("MiniGrid-MultiRoom-N2-S4-v0", PpoAlgo::Ppo), ("MetaDrive-Toy-v0", PpoAlgo::PpoLag)] {
+            let d = tempfile::tempdir().unwrap();
+            let (full, part) = (d.path().join("full"), d.path().join("part"));
+            PpoRun::new(tiny(env, algo), &full).unwrap().run(&mut |_| true).unwrap();
+            let mut updates = 0;
+            let r = PpoRun::new(tiny(env, algo), &part).unwrap().run(&mut |_| {
+                updates += 1;
+                updates < 3
+            });
+            assert!(matches!(r, Err(TrainError::Interrupted)), "{env}");
+            PpoRun::resume(&part).unwrap().run(&mut |_| true).unwrap();
+            assert_eq!(rows_without_wall(&full), rows_without_wall(&part), "{env}");
+            // (The file's metadata is a hash map, so compare what it holds, not its bytes.)
+            let weights = |d: &Path| {
+                let p = NeuralPolicy::load(&d.join("expert.safetensors")).unwrap();
+                match p.actor {
+                    Actor::Gaussian { net, log_std } => (net.params().data, log_std, p.norm),
+                    Actor::Categorical(net) => (net.params().data, Vec::new(), p.norm),
+                }
+            };
+            assert_eq!(weights(&full), weights(&part), "{env}");
+        }
+    }
+
+    #[test]
+    fn expert_file_round_trips_and_acts_alike() {
+        for env in ["MiniGrid-MultiRoom-N2-S4-v0", "MetaDrive-Toy-v0"] {
+            let d = tempfile::tempdir().unwrap();
+            let run = PpoRun::new(tiny(env, PpoAlgo::Ppo), d.path()).unwrap();
+            let p = run.policy();
+            let q = NeuralPolicy::from_bytes(&p.to_bytes(), Path::new("x")).unwrap();
+            assert_eq!(p.meta, q.meta);
+            let probe = registry::make_with(env, &run.cfg.train_env).unwrap();
+            q.check_env(&*probe, Path::new("x")).unwrap();
+            let obs = vec![0.5f32; p.meta.obs_dim];
+            assert_eq!(p.act(&obs, None), q.act(&obs, None), "{env}");
+            let (mut r1, mut r2) = (SplitMix64::new(1), SplitMix64::new(1));
+            assert_eq!(p.act(&obs, Some(&mut r1)), q.act(&obs, Some(&mut r2)), "{env}");
+        }
+    }
+
+    #[test]
+    fn gaussian_surrogate_gradient_matches_finite_differences() {
+        // d/d mean of the per-sample surrogate term -ratio * A / b, checked numerically.
+        let (a, mean, log_std, old_lp, adv): (f32, f32, f32, f32, f32) = (0.3, 0.1, -0.5, -0.4, 1.7);
+        let lp = |m: f32, ls: f32| -0.5 * (a - m).powi(2) / (2.0 * ls).exp() - ls - 0.5 * (2.0 * std::f32::consts::PI).ln();
+        let f = |m: f32, ls: f32| -(lp(m, ls) - old_lp).exp() * adv;
+        let g = -(lp(mean, log_std) - old_lp).exp() * adv;
+        let var = (2.0 * log_std).exp();
+        let (dm, dls) = (g * (a - mean) / var, g * ((a - mean).powi(2) / var - 1.0));
+        let h = 1e-3;
+        assert!((dm - (f(mean + h, log_std) - f(mean - h, log_std)) / (2.0 * h)).abs() < 1e-2);
+        assert!((dls - (f(mean, log_std + h) - f(mean, log_std - h)) / (2.0 * h)).abs() < 1e-2);
+    }
+
+    #[test]
+    fn bad_values_are_refused_by_name() {
+        let mut c = tiny("MiniGrid-MultiRoom-N2-S4-v0", PpoAlgo::Ppo);
+        c.lr = 0.0;
+        assert!(c.validate().unwrap_err().to_string().contains("`lr`"));
+        assert!(PpoConfig::for_env("MiniGrid-Nope", PpoAlgo::Ppo, 1, 0).is_err());
+    }
+
+    #[test]
+    fn obs_norm_matches_batch_statistics() {
+        let mut n = ObsNorm::new(2);
+        let data: Vec<f32> = (0..100).flat_map(|i| [i as f32, 2.0 * i as f32 + 1.0]).collect();
+        n.update(&data[..80]);
+        n.update(&data[80..]);
+        assert!((n.mean[0] - 49.5).abs() < 1e-3 && (n.mean[1] - 100.0).abs() < 1e-3, "{:?}", n.mean);
+        assert!((n.var[0] - 833.25).abs() < 0.1, "{:?}", n.var);
+    }
+}
