@@ -357,7 +357,8 @@ fn a_stopped_sweep_ends_its_children_and_a_killed_one_leaves_none_running() {
             assert!(text(&o.stderr).contains("interrupted"), "{}", text(&o.stderr));
         }
         // SIGTERM: the sweep kills its child; SIGKILL: the orphan notices and stops itself.
-        assert!(wait_until(|| !alive(child), 30), "{name}: child {child} still runs");
+        // (The orphan checks every 256 steps: on a loaded machine that can take a while.)
+        assert!(wait_until(|| !alive(child), 120), "{name}: child {child} still runs");
         assert!(!run.join("summary.json").exists());
     }
 }

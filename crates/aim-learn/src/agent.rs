@@ -200,6 +200,14 @@ impl QNet {
         }
     }
 
+    /// As [`QNet::new`] with the MLP's hidden widths `hidden` (the CNN has no widths to set).
+    pub fn with_hidden(spaces: &Spaces, lr: f32, seed: u64, hidden: &[usize]) -> Self {
+        match spaces.n_actions {
+            Some(n) => QNet::Grid(cnn(spaces, n, lr, seed)),
+            None => QNet::Mlp(QMlp::new(&MlpConfig::new(spaces.obs_dim, spaces.act_dim).with_hidden(hidden).with_lr(lr), seed)),
+        }
+    }
+
     /// Q(s_i, a_i) for a batch.
     pub fn q(&self, obs: &[f32], actions: &[f32]) -> Vec<f32> {
         if obs.is_empty() {

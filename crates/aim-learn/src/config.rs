@@ -54,6 +54,10 @@ pub struct TrainConfig {
     /// Gradient steps per iteration (paper: 32 MiniGrid, 1 MetaDrive).
     #[serde(default)]
     pub grad_steps: Option<usize>,
+    /// Train pi_r only when B_h holds this many new samples, then `grad_steps` steps per new
+    /// sample (the authors' MetaDrive code: 25); 1: at every expert step (the paper).
+    #[serde(default = "default_policy_delay")]
+    pub policy_delay: usize,
     /// Evaluate every this many expert-involved steps.
     #[serde(default = "default_eval_every")]
     pub eval_every: u64,
@@ -148,6 +152,10 @@ fn default_eval_episodes() -> u64 {
 fn default_expert_eps() -> f64 {
     0.1
 }
+fn default_policy_delay() -> usize {
+    1
+}
+
 fn default_save_every() -> u64 {
     2000
 }
@@ -268,6 +276,9 @@ impl TrainConfig {
         if grad_steps == 0 {
             return Err(bad("grad_steps", "must be at least 1"));
         }
+        if c.policy_delay == 0 {
+            return Err(bad("policy_delay", "must be at least 1 (1: train pi_r at every expert step)"));
+        }
         // A built-in name, a shipped neural expert or an expert file that fits the environment.
         if let Err(e) = crate::neural_expert::make_expert(&*probe, &expert, 0) {
             return Err(bad("expert", e.to_string()));
@@ -296,6 +307,7 @@ impl TrainConfig {
             budget: c.budget,
             batch_size,
             grad_steps,
+            policy_delay: c.policy_delay,
             eval_every: c.eval_every,
             eval_episodes: c.eval_episodes,
             eval_seed_start: c.eval_seed_start,
@@ -326,6 +338,7 @@ pub struct Resolved {
     pub budget: u64,
     pub batch_size: usize,
     pub grad_steps: usize,
+    pub policy_delay: usize,
     pub eval_every: u64,
     pub eval_episodes: u64,
     pub eval_seed_start: u64,

@@ -620,7 +620,8 @@ impl PpoRun {
     /// Behaviour cloning on `n` steps of the environment's default (privileged) expert acting
     /// alone, then `dagger_rounds` rounds of DAgger (Ross et al. 2011): the cloned policy drives
     /// `n` more steps, the expert labels every state, and the policy is trained on everything
-    /// gathered. Each round's figures go to `warm_start.csv`. The critics are then fitted on the
+    /// gathered. Each round's figures go to `warm_start.csv` and its policy to
+    /// `checkpoints/warm-start-round-R.safetensors`. The critics are then fitted on the
     /// policy's own rollouts while the actor is held (the first updates of [`Self::run`]).
     fn bc_warm_start(&mut self, n: u64) -> Result<(), TrainError> {
         let mut env = registry::make_with(&self.cfg.env, &self.cfg.train_env)?;
@@ -668,6 +669,8 @@ impl PpoRun {
                 } as f64;
             }
             let e = self.evaluate()?;
+            std::fs::create_dir_all(self.dir.join("checkpoints")).map_err(io("cannot create", &self.dir))?;
+            write_atomic(&self.dir.join("checkpoints").join(format!("warm-start-round-{round}.safetensors")), &self.policy().to_bytes())?;
             log.push_str(&format!("{round},{rows},{:.5},{:.4},{:.4},{}\n", loss / updates as f64, e.success_rate, e.mean_cost, e.route_completion.map_or(String::new(), |r| format!("{r:.4}"))));
             write_atomic(&self.dir.join("warm_start.csv"), log.as_bytes())?;
         }

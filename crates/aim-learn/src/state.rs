@@ -49,6 +49,9 @@ pub struct Scalars {
     /// Saved in the middle of an episode: what it had done (replayed on resume).
     #[serde(default)]
     pub episode: Option<EpisodeProgress>,
+    /// B_h's size when pi_r last trained (`policy_delay` > 1).
+    #[serde(default)]
+    pub policy_trained_at: usize,
 }
 
 /// The part of an episode done when the state was saved: replaying its actions from the

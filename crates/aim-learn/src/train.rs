@@ -89,6 +89,7 @@ impl Run {
             rng: Pcg64::from_seed(splitmix64(s ^ 0xBA7C4)),
             batch_size: cfg.batch_size,
             grad_steps: cfg.grad_steps,
+            schedule: crate::algo::PolicySchedule { every: cfg.policy_delay, trained_at: 0 },
             spaces,
         };
         let method = cfg.method.build(&cfg.methods, &cfg.spaces, splitmix64(s ^ 0x9F0C5));
@@ -372,6 +373,7 @@ impl Run {
                 rng: self.learner.rng.state().into(),
                 method: self.method.save_state(),
                 episode: (!self.episode_actions.is_empty()).then(|| EpisodeProgress { actions: self.episode_actions.clone(), evaluated: self.episode_evaluated }),
+                policy_trained_at: self.learner.schedule.trained_at,
             },
             config_toml: self.cfg.config().to_toml(),
         })
@@ -405,6 +407,7 @@ impl Run {
         self.window_start = sc.window_start;
         self.wall_offset = sc.wall_s;
         self.learner.rng = Pcg64::from_state(sc.rng.to_state().map_err(bad)?);
+        self.learner.schedule.trained_at = sc.policy_trained_at;
         self.method.load_state(&sc.method)?;
         if let Some(e) = sc.episode {
             (self.episode_actions, self.episode_evaluated) = (e.actions, e.evaluated);

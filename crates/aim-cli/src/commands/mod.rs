@@ -5,6 +5,7 @@ pub mod drive;
 pub mod envs;
 pub mod expert;
 pub mod expert_train;
+pub mod preset;
 pub mod minigrid;
 pub mod render;
 pub mod sweep;

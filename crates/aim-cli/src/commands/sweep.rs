@@ -39,6 +39,10 @@ pub struct SweepArgs {
     /// A TOML configuration applied to every run (env, method, seed and budget come from the sweep).
     #[arg(long)]
     config: Option<PathBuf>,
+    /// A named base configuration under --config: paper (the defaults) or authors (the AIM
+    /// authors' MetaDrive schedule).
+    #[arg(long, value_enum)]
+    preset: Option<super::preset::Preset>,
     /// Print one JSON object (the runs' summaries and the failed runs) instead of the table.
     #[arg(long)]
     json: bool,
@@ -115,9 +119,17 @@ pub fn run(args: SweepArgs) -> anyhow::Result<ExitCode> {
     let methods = parse_methods(&args.methods)?;
     let seeds = parse_seeds(&args.seeds)?;
     aim_envs::spec(&args.env)?; // an unknown id fails here, before anything is written
-    let config = match &args.config {
-        Some(p) => Some(std::fs::read_to_string(p).with_context(|| format!("cannot read config `{}`", p.display()))?),
-        None => None,
+    let preset = args.preset.map(|p| super::preset::text(p, &args.env)).transpose()?;
+    let config = match (&args.config, preset) {
+        (Some(p), pre) => {
+            let text = std::fs::read_to_string(p).with_context(|| format!("cannot read config `{}`", p.display()))?;
+            Some(match pre {
+                Some(pre) => super::preset::merge(pre, &text, &p.display().to_string())?,
+                None => text,
+            })
+        }
+        (None, Some(pre)) => Some(pre.to_string()),
+        (None, None) => None,
     };
     let spec = SweepSpec { env: args.env.clone(), methods, seeds, budget: args.budget, config };
     // Every run's configuration is checked before anything is written.

@@ -32,6 +32,10 @@ pub struct TrainArgs {
     /// A TOML configuration (keys of `config.toml` in a run directory).
     #[arg(long, conflicts_with = "resume")]
     config: Option<PathBuf>,
+    /// A named base configuration under --config and the flags: paper (the defaults) or authors
+    /// (the AIM authors' MetaDrive schedule, configs/presets/authors.toml).
+    #[arg(long, value_enum, conflicts_with = "resume")]
+    preset: Option<super::preset::Preset>,
     /// Continue the run in this directory from its last saved state.
     #[arg(long)]
     resume: Option<PathBuf>,
@@ -116,12 +120,24 @@ pub fn config_from_toml(text: &str, origin: &std::path::Path, env: Option<&str>,
 }
 
 fn config_from(args: &TrainArgs) -> anyhow::Result<TrainConfig> {
-    let mut cfg = match &args.config {
-        Some(path) => {
-            let text = std::fs::read_to_string(path).with_context(|| format!("cannot read config `{}`", path.display()))?;
+    let preset = match (args.preset, &args.env) {
+        (Some(p), Some(env)) => Some(super::preset::text(p, env)?),
+        (Some(_), None) => anyhow::bail!("--preset needs --env"),
+        _ => None,
+    };
+    let mut cfg = match (&args.config, preset) {
+        (Some(path), p) => {
+            let mut text = std::fs::read_to_string(path).with_context(|| format!("cannot read config `{}`", path.display()))?;
+            if let Some(p) = p {
+                text = super::preset::merge(p, &text, &path.display().to_string())?;
+            }
             config_from_toml(&text, path, args.env.as_deref(), args.method)?
         }
-        None => {
+        (None, Some(p)) => {
+            let method = args.method.with_context(|| format!("--method is required ({})", MethodKind::names()))?;
+            config_from_toml(p, std::path::Path::new("(preset)"), args.env.as_deref(), Some(method))?
+        }
+        (None, None) => {
             let env = args.env.as_deref().context("--env is required (or a --config whose [env] table names `id`)")?;
             let method = args.method.with_context(|| format!("--method is required ({})", MethodKind::names()))?;
             TrainConfig::new(env, method)
@@ -208,6 +224,7 @@ fn run_changing_flags(a: &TrainArgs) -> Vec<&'static str> {
         ("--max-total-steps", a.max_total_steps.is_some()),
         ("--td-bootstrap", a.td_bootstrap.is_some()),
         ("--expert", a.expert.is_some()),
+        ("--preset", a.preset.is_some()),
         ("--split", a.split.is_some()),
         ("--eval-split", a.eval_split.is_some()),
         ("--ramp-fix", a.ramp_fix),

@@ -73,6 +73,14 @@ pub struct AimConfig {
     /// updates it after each demonstration, the default). Measured on MiniGrid N6-S6, 5 seeds:
     /// best success 0.76 +- 0.12 with, 0.80 +- 0.05 without.
     pub beta_at_episode_end: bool,
+    /// The expert drives the warm-up (BC-style) instead of Alg. 1's human gating (the authors'
+    /// `init_bc_steps`).
+    pub warmup_expert_drives: bool,
+    /// Adam steps of BC on B_h when the warm-up ends (the authors': 1,000); None: none.
+    pub warmup_bc_steps: Option<u64>,
+    /// Hidden widths of the proxy Q's MLP (continuous actions); None: the policy's 256-256
+    /// (the authors' separate critic: 400-300).
+    pub proxy_hidden: Option<Vec<usize>>,
 }
 
 /// See [`AimConfig::td_bootstrap`].
@@ -98,6 +106,9 @@ impl Default for AimConfig {
             q_init_steps: None,
             td_bootstrap: TdBootstrap::Max,
             beta_at_episode_end: false,
+            warmup_expert_drives: false,
+            warmup_bc_steps: None,
+            proxy_hidden: None,
         }
     }
 }
@@ -113,6 +124,12 @@ impl AimConfig {
         }
         if self.warmup_steps == Some(0) {
             return Err("`aim.warmup_steps`: must be at least 1".into());
+        }
+        if self.warmup_expert_drives && self.warmup_steps.is_none() {
+            return Err("`aim.warmup_expert_drives`: needs `aim.warmup_steps` (the expert drives that many steps)".into());
+        }
+        if self.proxy_hidden.as_ref().is_some_and(|h| h.is_empty() || h.contains(&0)) {
+            return Err("`aim.proxy_hidden`: must list positive widths, e.g. [400, 300]".into());
         }
         Ok(())
     }
@@ -156,7 +173,11 @@ impl Aim {
             Some(n) => WarmUpEnd::Steps(n),
             None => WarmUpEnd::Trajectories(cfg.warmup_trajectories),
         };
-        let gate = RobotGate::new(WarmUp::HumanGated { end, eps: expert_eps });
+        let warm_up = match (cfg.warmup_expert_drives, end) {
+            (true, WarmUpEnd::Steps(steps)) => WarmUp::ExpertDrives { steps },
+            _ => WarmUp::HumanGated { end, eps: expert_eps },
+        };
+        let gate = RobotGate::new(warm_up);
         Self { kind, objective: Aim::j_step, cfg, proxy_q, target_q, gate, beta: f64::INFINITY, eps: 0.0 }
     }
 
@@ -177,6 +198,10 @@ impl Aim {
 
     /// Alg. 2, after the warm-up: initialise Q^I with J, then eps by Eq. 8 and beta by Eq. 6.
     fn finish_warm_up(&mut self, l: &mut Learner, done: WarmUpDone) -> Losses {
+        if let Some(n) = self.cfg.warmup_bc_steps {
+            l.bc_steps(n as usize);
+            l.schedule.trained_at = l.human.len();
+        }
         let n = self.cfg.q_init_steps.unwrap_or(done.steps * l.grad_steps as u64).max(1);
         let mut total = 0.0;
         for _ in 0..n {
@@ -282,7 +307,9 @@ impl Method for Aim {
 
     fn after_step(&mut self, l: &mut Learner, control: Control) -> Losses {
         if self.gate.in_warm_up() {
-            let mut losses = Losses { policy: l.train_policy(), proxy_q: None };
+            // With `warmup_bc_steps` (the authors') pi_r trains once, when the warm-up ends.
+            let policy = if self.cfg.warmup_bc_steps.is_some() { None } else { l.train_policy() };
+            let mut losses = Losses { policy, proxy_q: None };
             if let Some(done) = self.gate.after_step() {
                 losses.proxy_q = self.finish_warm_up(l, done).proxy_q;
             }
@@ -391,7 +418,7 @@ mod tests {
             let a = (k % 4) as f32;
             human.push(&Transition { obs: obs.clone(), action: vec![a], next_obs: obs, terminated: false, agent_action: vec![a] });
         }
-        Learner { spaces, policy, human, novice: Buffer::new(147, 1), rng, batch_size: 8, grad_steps: 1 }
+        Learner { spaces, policy, human, novice: Buffer::new(147, 1), rng, batch_size: 8, grad_steps: 1, schedule: Default::default() }
     }
 
     #[test]
@@ -437,5 +464,31 @@ mod tests {
         assert_eq!(aim.gate(&l, s, &[2.0], &[2.0]), Control { expert_acts: true, expert_involved: true });
         // and then the agent drives again without involving the expert.
         assert_eq!(aim.gate(&l, s, &[0.0], &[2.0]), Control { expert_acts: false, expert_involved: false });
+    }
+
+    #[test]
+    fn policy_delay_trains_in_bursts_of_grad_steps_per_new_sample() {
+        let mut l = learner();
+        l.schedule = crate::algo::PolicySchedule { every: 25, trained_at: 0 };
+        assert!(l.train_policy().is_none(), "20 new samples < 25: no training");
+        let before = l.policy.snapshot().unwrap();
+        l.schedule.every = 20;
+        assert!(l.train_policy().is_some());
+        assert_eq!(l.schedule.trained_at, 20);
+        assert_ne!(l.policy.snapshot().unwrap(), before);
+        assert!(l.train_policy().is_none(), "nothing new since");
+    }
+
+    #[test]
+    fn the_authors_warm_up_lets_the_expert_drive() {
+        let l = learner();
+        let s = &l.human.obs[..147];
+        let cfg = AimConfig { warmup_steps: Some(2), warmup_expert_drives: true, ..AimConfig::default() };
+        cfg.validate().unwrap();
+        let mut aim = Aim::new(MethodKind::Aim, cfg, 0.1, QNet::new(&l.spaces, 1e-4, 3));
+        // Even where the actions agree, the expert drives.
+        assert!(aim.gate(&l, s, &[2.0], &[2.0]).expert_acts);
+        let bad = AimConfig { warmup_expert_drives: true, ..AimConfig::default() };
+        assert!(bad.validate().unwrap_err().contains("warmup_steps"));
     }
 }

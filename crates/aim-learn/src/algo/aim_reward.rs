@@ -136,7 +136,7 @@ mod tests {
             }
         }
         let policy = Policy::new(&spaces, 1e-4, 7);
-        Learner { spaces, policy, human, novice, rng: Pcg64::from_seed(1), batch_size: 8, grad_steps: 1 }
+        Learner { spaces, policy, human, novice, rng: Pcg64::from_seed(1), batch_size: 8, grad_steps: 1, schedule: Default::default() }
     }
 
     #[test]

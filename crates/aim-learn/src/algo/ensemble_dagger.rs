@@ -196,7 +196,7 @@ mod tests {
             let v = i as f32 / 10.0;
             human.push(&Transition { obs: vec![v, 1.0, -v], action: vec![v, 0.0], next_obs: vec![0.0; 3], terminated: false, agent_action: vec![0.0; 2] });
         }
-        Learner { policy: Policy::new(&spaces, 1e-3, 0), spaces, human, novice: Buffer::new(3, 2), rng: Pcg64::from_seed(3), batch_size: 4, grad_steps: 1 }
+        Learner { policy: Policy::new(&spaces, 1e-3, 0), spaces, human, novice: Buffer::new(3, 2), rng: Pcg64::from_seed(3), batch_size: 4, grad_steps: 1, schedule: Default::default() }
     }
 
     fn method(l: &Learner, tau: Option<f64>) -> EnsembleDagger {

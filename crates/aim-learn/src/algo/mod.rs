@@ -117,7 +117,10 @@ impl MethodKind {
 
     /// Builds the method from resolved options; `seed` seeds its networks.
     pub fn build(self, o: &MethodOptions, spaces: &Spaces, seed: u64) -> Box<dyn Method> {
-        let q = || QNet::new(spaces, o.lr, seed);
+        let q = || match &o.aim.proxy_hidden {
+            Some(h) if matches!(self, MethodKind::Aim | MethodKind::AimNoTd | MethodKind::AimReward) => QNet::with_hidden(spaces, o.lr, seed, h),
+            _ => QNet::new(spaces, o.lr, seed),
+        };
         match self {
             MethodKind::Bc => Box::new(bc::Bc),
             MethodKind::HgDagger => Box::new(hg_dagger::HgDagger { expert_eps: o.expert_eps }),
@@ -192,21 +195,57 @@ pub struct Learner {
     pub rng: Pcg64,
     pub batch_size: usize,
     pub grad_steps: usize,
+    /// When pi_r trains (every call, or in bursts as the authors' code did).
+    pub schedule: PolicySchedule,
+}
+
+/// When "train pi_r on B_h" happens.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct PolicySchedule {
+    /// 1: `grad_steps` Adam steps at every call (the paper). n > 1: nothing until B_h holds n
+    /// samples more than at the last training, then `grad_steps` steps per new sample (the
+    /// authors' `policy_delay`: 25 new samples, 25 x 5 = 125 Adam steps).
+    pub every: usize,
+    /// B_h's size at the last training.
+    pub trained_at: usize,
+}
+
+impl Default for PolicySchedule {
+    fn default() -> Self {
+        Self { every: 1, trained_at: 0 }
+    }
 }
 
 impl Learner {
-    /// "Train pi_r on B_h": `grad_steps` Adam steps of the BC loss on minibatches of B_h.
-    /// Returns the mean loss, or None while B_h is empty.
+    /// "Train pi_r on B_h": `grad_steps` Adam steps of the BC loss on minibatches of B_h (or,
+    /// with a [`PolicySchedule`] burst, none or a burst). Returns the mean loss, or None while
+    /// B_h is empty or no training happened.
     pub fn train_policy(&mut self) -> Option<f32> {
-        if self.human.is_empty() {
+        let steps = if self.schedule.every <= 1 {
+            self.grad_steps
+        } else {
+            let new = self.human.len().saturating_sub(self.schedule.trained_at);
+            if new < self.schedule.every {
+                return None;
+            }
+            self.schedule.trained_at = self.human.len();
+            self.grad_steps * new
+        };
+        self.bc_steps(steps)
+    }
+
+    /// `n` Adam steps of the BC loss on minibatches of B_h; the mean loss, or None while B_h is
+    /// empty.
+    pub fn bc_steps(&mut self, n: usize) -> Option<f32> {
+        if self.human.is_empty() || n == 0 {
             return None;
         }
         let mut total = 0.0;
-        for _ in 0..self.grad_steps {
+        for _ in 0..n {
             let batch = self.human.sample(self.batch_size, &mut self.rng);
             total += self.policy.bc_step(&batch.obs, &batch.actions);
         }
-        Some(total / self.grad_steps as f32)
+        Some(total / n as f32)
     }
 
     /// eps of Eq. 8 over B_h for the agent's batch action `act_batch` (pi_r, or an ensemble's):

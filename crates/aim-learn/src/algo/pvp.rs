@@ -298,7 +298,7 @@ mod tests {
             novice.push(&Transition { obs: grid(), action: vec![0.0], next_obs: grid(), terminated: k == 5, agent_action: vec![0.0] });
         }
         let policy = Policy::new(&spaces, 1e-4, 7);
-        Learner { spaces, policy, human, novice, rng: Pcg64::from_seed(2), batch_size: 10, grad_steps: 1 }
+        Learner { spaces, policy, human, novice, rng: Pcg64::from_seed(2), batch_size: 10, grad_steps: 1, schedule: Default::default() }
     }
 
     #[test]

@@ -460,7 +460,7 @@ mod tests {
             // B_r rows are told apart from B_h rows by their second feature.
             novice.push(&Transition { obs: vec![v, 2.0, -v], ..t });
         }
-        Learner { policy: Policy::new(&spaces(), 1e-3, 0), spaces: spaces(), human, novice, rng: Pcg64::from_seed(3), batch_size: 20, grad_steps: 1 }
+        Learner { policy: Policy::new(&spaces(), 1e-3, 0), spaces: spaces(), human, novice, rng: Pcg64::from_seed(3), batch_size: 20, grad_steps: 1, schedule: Default::default() }
     }
 
     fn method() -> ThriftyDagger {
