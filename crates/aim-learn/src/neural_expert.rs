@@ -33,6 +33,7 @@ pub const FORMAT: &str = "aim-expert/1";
 
 /// The experts shipped with the crate: (environment id, short name, file bytes).
 pub const SHIPPED: &[(&str, &str, &[u8])] = &[
+    ("MetaDrive-Safe-v0", "neural", include_bytes!("../assets/experts/metadrive-safe-dagger.safetensors")),
     ("MiniGrid-MultiRoom-N6-S6-v0", "neural", include_bytes!("../assets/experts/minigrid-n6s6-strong.safetensors")),
     ("MiniGrid-MultiRoom-N6-S6-v0", "neural-paper", include_bytes!("../assets/experts/minigrid-n6s6-paper.safetensors")),
 ];
@@ -409,6 +410,18 @@ mod tests {
         assert!(e.contains("is not an aim expert file") && e.contains("aim expert train"), "{e}");
         let e = NeuralPolicy::from_bytes(b"hello", Path::new("h")).err().unwrap().to_string();
         assert!(e.contains("not a safetensors file"), "{e}");
+    }
+
+    #[test]
+    fn every_shipped_expert_loads_and_fits_its_environment() {
+        for (id, name, bytes) in SHIPPED {
+            let p = NeuralPolicy::from_bytes(bytes, Path::new(name)).unwrap();
+            assert_eq!(p.meta.env, *id);
+            let env = aim_envs::make_with(id, &aim_envs::spec(id).unwrap().train_options()).unwrap();
+            p.check_env(&*env, Path::new(name)).unwrap();
+            assert!(make_expert(&*env, name, 0).is_ok() && make_expert(&*env, &format!("{name}-sampled"), 0).is_ok());
+        }
+        assert!(shipped_names("MetaDrive-Safe-v0").contains(&"neural".to_string()));
     }
 
     #[test]
