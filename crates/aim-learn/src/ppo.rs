@@ -952,7 +952,7 @@ impl PpoRun {
 
     /// Stops a diverging run: a non-finite loss or weight.
     fn check_finite(&self, row: &PpoRow) -> Result<(), TrainError> {
-        let diverged = |what: &str, value: f64| TrainError::Diverged { what: what.into(), value, step: self.steps, expert_involved: 0, hint: " (try a lower --lr)".into() };
+        let diverged = |what: &str, value: f64| TrainError::Run(format!("training diverged at environment step {}: {what} is {value}; the run stopped, keeping its last good checkpoint and state (try a lower --lr)", self.steps));
         for (what, v) in [("the policy loss", row.policy_loss), ("the value loss", row.value_loss), ("the approximate KL", row.approx_kl)] {
             if !v.is_finite() || v.abs() > 1e12 {
                 return Err(diverged(what, v));
@@ -1213,6 +1213,20 @@ mod tests {
         let h = 1e-3;
         assert!((dm - (f(mean + h, log_std) - f(mean - h, log_std)) / (2.0 * h)).abs() < 1e-2);
         assert!((dls - (f(mean, log_std + h) - f(mean, log_std - h)) / (2.0 * h)).abs() < 1e-2);
+    }
+
+    #[test]
+    fn a_diverging_run_stops_and_writes_nothing_non_finite() {
+        let d = tempfile::tempdir().unwrap();
+        let mut run = PpoRun::new(tiny("MetaDrive-Toy-v0", PpoAlgo::Ppo), d.path()).unwrap();
+        if let Actor::Gaussian { net, .. } = &mut run.actor {
+            let mut p = net.params();
+            p.data[0] = f32::NAN;
+            net.set_params(p);
+        }
+        let e = run.run(&mut |_| true).unwrap_err();
+        assert!(e.to_string().contains("training diverged at environment step 256") && e.to_string().contains("is NaN"), "{e}");
+        assert!(!d.path().join("expert.safetensors").exists() && !d.path().join("state").join("state.json").exists());
     }
 
     #[test]
