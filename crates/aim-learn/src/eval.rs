@@ -1,6 +1,6 @@
 //! Evaluation: the agent alone, deterministic (mu_r), on held-out seeds.
 
-use aim_envs::{Env, Metrics};
+use aim_envs::{Env, Info, Metrics};
 
 use crate::agent::{encode_obs, Policy, Spaces};
 
@@ -49,4 +49,39 @@ pub fn evaluate_with(env: &mut dyn Env, act: &mut dyn FnMut(&[f32]) -> Vec<f32>,
     }
     let n = episodes.max(1) as f64;
     Ok(EvalResult { episodes, success_rate: successes as f64 / n, mean_return: ret / n, mean_length: len as f64 / n, mean_cost: cost / n, route_completion: route.map(|r| r / n) })
+}
+
+/// Steps in a row standing still, short of the goal, after which an episode counts as stalled.
+pub const STALL_STEPS: usize = 100;
+
+/// Watches one episode for a stall: standing still for `limit`+ steps in a row short of the goal
+/// (MetaDrive: below 1 km/h; MiniGrid: on one cell, turning counts as standing).
+#[derive(Debug, Clone)]
+pub struct StallWatch {
+    limit: usize,
+    still: usize,
+    last_pos: Option<(i32, i32)>,
+    stalled: bool,
+}
+
+impl StallWatch {
+    pub fn new(limit: usize) -> Self {
+        Self { limit, still: 0, last_pos: None, stalled: false }
+    }
+
+    /// Takes the info of the episode's next step.
+    pub fn observe(&mut self, info: &Info) {
+        let standing = match &info.metrics {
+            Metrics::MetaDrive(m) => m.speed_kmh < 1.0,
+            Metrics::MiniGrid(m) => self.last_pos.replace(m.agent_pos) == Some(m.agent_pos),
+            _ => false,
+        };
+        self.still = if standing { self.still + 1 } else { 0 };
+        self.stalled |= self.still >= self.limit && !info.success;
+    }
+
+    /// Whether the episode has stalled so far.
+    pub fn stalled(&self) -> bool {
+        self.stalled
+    }
 }

@@ -86,7 +86,8 @@ pub struct ExpertMeta {
     pub figures: serde_json::Value,
 }
 
-/// Running mean and variance of observations (parallel Welford), for normalisation.
+/// Running mean and variance of observations (parallel Welford), for normalisation; of dimension
+/// 1, of a scalar (PPO's discounted return, for reward scaling).
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct ObsNorm {
     pub mean: Vec<f64>,
@@ -100,7 +101,7 @@ impl ObsNorm {
     }
 
     /// Adds a batch of observations `[n, dim]`.
-    pub fn update(&mut self, batch: &[f32]) {
+    pub fn update<T: Copy + Into<f64>>(&mut self, batch: &[T]) {
         let dim = self.mean.len();
         let n = batch.len() / dim;
         if n == 0 {
@@ -108,12 +109,12 @@ impl ObsNorm {
         }
         let mut bm = vec![0.0f64; dim];
         for row in batch.chunks_exact(dim) {
-            row.iter().zip(&mut bm).for_each(|(&x, m)| *m += x as f64);
+            row.iter().zip(&mut bm).for_each(|(&x, m)| *m += x.into());
         }
         bm.iter_mut().for_each(|m| *m /= n as f64);
         let mut bv = vec![0.0f64; dim];
         for row in batch.chunks_exact(dim) {
-            row.iter().zip(&bm).zip(&mut bv).for_each(|((&x, m), v)| *v += (x as f64 - m).powi(2));
+            row.iter().zip(&bm).zip(&mut bv).for_each(|((&x, m), v)| *v += (x.into() - m).powi(2));
         }
         bv.iter_mut().for_each(|v| *v /= n as f64);
         let (c, nb) = (self.count, n as f64);

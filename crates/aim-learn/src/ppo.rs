@@ -32,8 +32,9 @@ use rayon::prelude::*;
 
 use crate::agent::{encode_obs, Spaces};
 use crate::error::TrainError;
+use crate::eval::{StallWatch, STALL_STEPS};
 use crate::neural_expert::{normal, Actor, ExpertMeta, NeuralPolicy, ObsNorm, FORMAT};
-use crate::nets::{AdamConfig, Categorical, CnnConfig, GridCnn, MlpConfig, OptimizerState, PolicyMlp, SplitMix64, UniformRng, ValueMlp};
+use crate::nets::{Adam, AdamConfig, Categorical, CnnConfig, GridCnn, MlpConfig, OptimizerState, PolicyMlp, SplitMix64, UniformRng, ValueMlp};
 use crate::state::write_atomic;
 
 /// Which objective.
@@ -146,7 +147,7 @@ impl PpoConfig {
             dagger_rounds: 0,
             eval_every: if md { 200_000 } else { 100_000 },
             eval_episodes: 50,
-            stall_steps: 100,
+            stall_steps: STALL_STEPS,
             command: String::new(),
         })
     }
@@ -220,67 +221,15 @@ impl Critic {
     }
 }
 
-/// Adam on a plain vector (the Gaussian's `log_std`), PyTorch's update.
-#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
-struct VecAdam {
-    m: Vec<f32>,
-    v: Vec<f32>,
-    t: i32,
-}
-
-impl VecAdam {
-    fn step(&mut self, x: &mut [f32], g: &[f32], cfg: &AdamConfig) {
-        self.t += 1;
-        let (b1, b2) = (cfg.beta1, cfg.beta2);
-        let (c1, c2) = (1.0 - b1.powi(self.t), 1.0 - b2.powi(self.t));
-        for i in 0..x.len() {
-            self.m[i] = b1 * self.m[i] + (1.0 - b1) * g[i];
-            self.v[i] = b2 * self.v[i] + (1.0 - b2) * g[i] * g[i];
-            x[i] -= cfg.lr * (self.m[i] / c1) / ((self.v[i] / c2).sqrt() + cfg.eps);
-        }
-    }
-}
-
-/// Running variance of a scalar (the discounted return, for reward scaling).
-#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
-struct RunningVar {
-    mean: f64,
-    var: f64,
-    count: f64,
-}
-
-impl RunningVar {
-    fn update(&mut self, xs: &[f64]) {
-        let n = xs.len() as f64;
-        if n == 0.0 {
-            return;
-        }
-        let bm = xs.iter().sum::<f64>() / n;
-        let bv = xs.iter().map(|x| (x - bm).powi(2)).sum::<f64>() / n;
-        let tot = self.count + n;
-        let d = bm - self.mean;
-        self.mean += d * n / tot;
-        self.var = (self.var * self.count + bv * n + d * d * self.count * n / tot) / tot;
-        self.count = tot;
-    }
-}
-
-/// One environment of the vector, with what resuming needs to rebuild it.
+/// One environment of the vector: the environment, its observation, and what resuming needs.
 struct Slot {
     env: Box<dyn Env>,
     obs: Vec<f32>,
-    rng: SplitMix64,
-    episode_seed: u64,
-    episode_actions: Vec<Vec<f32>>,
-    ret: f64,
-    cost: f64,
-    len: usize,
-    /// Discounted return so far (reward scaling).
-    disc_ret: f64,
+    state: SlotState,
 }
 
 /// What the resumable state of a slot holds.
-#[derive(serde::Serialize, serde::Deserialize)]
+#[derive(Clone, serde::Serialize, serde::Deserialize)]
 struct SlotState {
     rng: SplitMix64,
     episode_seed: u64,
@@ -288,6 +237,7 @@ struct SlotState {
     ret: f64,
     cost: f64,
     len: usize,
+    /// Discounted return so far (reward scaling).
     disc_ret: f64,
 }
 
@@ -372,28 +322,18 @@ pub fn evaluate_policy(env: &mut dyn Env, act: &mut dyn FnMut(&[f32]) -> Vec<f32
     let (mut route, mut crash, mut drive) = (0.0, 0u64, false);
     for i in 0..episodes {
         let (mut obs, _) = env.reset(Some(seed + i));
-        let (mut still, mut stalled, mut crashed, mut last_pos) = (0usize, false, false, None);
+        let (mut watch, mut crashed) = (StallWatch::new(stall_steps), false);
         loop {
             let a = act(&encode_obs(&obs));
             let step = env.step(&spaces.to_action(&a))?;
             r.mean_return += step.reward;
             r.mean_cost += step.info.cost;
             r.mean_length += 1.0;
-            let standing = match &step.info.metrics {
-                Metrics::MetaDrive(m) => {
-                    drive = true;
-                    crashed |= m.crash_vehicle || m.crash_object;
-                    m.speed_kmh < 1.0
-                }
-                Metrics::MiniGrid(m) => {
-                    let same = last_pos == Some(m.agent_pos);
-                    last_pos = Some(m.agent_pos);
-                    same
-                }
-                _ => false,
-            };
-            still = if standing { still + 1 } else { 0 };
-            stalled |= still >= stall_steps && !step.info.success;
+            watch.observe(&step.info);
+            if let Metrics::MetaDrive(m) = &step.info.metrics {
+                drive = true;
+                crashed |= m.crash_vehicle || m.crash_object;
+            }
             if step.info.success {
                 r.success_rate += 1.0;
             }
@@ -405,7 +345,7 @@ pub fn evaluate_policy(env: &mut dyn Env, act: &mut dyn FnMut(&[f32]) -> Vec<f32
             }
             obs = step.obs;
         }
-        r.stall_rate += stalled as u8 as f64;
+        r.stall_rate += watch.stalled() as u8 as f64;
         crash += crashed as u64;
     }
     let n = episodes.max(1) as f64;
@@ -426,11 +366,11 @@ struct PpoState {
     episodes: u64,
     actor: (Vec<f32>, OptimizerState),
     log_std: Vec<f32>,
-    log_std_adam: VecAdam,
+    log_std_adam: OptimizerState,
     critic: (Vec<f32>, OptimizerState),
     cost_critic: Option<(Vec<f32>, OptimizerState)>,
     obs_norm: Option<ObsNorm>,
-    ret_var: RunningVar,
+    ret_var: ObsNorm,
     lagrange: f64,
     rng: SplitMix64,
     slots: Vec<SlotState>,
@@ -455,11 +395,11 @@ pub struct PpoRun {
     slots: Vec<Slot>,
     eval_env: Box<dyn Env>,
     actor: Actor,
-    log_std_adam: VecAdam,
+    log_std_adam: Adam,
     critic: Critic,
     cost_critic: Option<Critic>,
     obs_norm: Option<ObsNorm>,
-    ret_var: RunningVar,
+    ret_var: ObsNorm,
     lagrange: f64,
     rng: SplitMix64,
     steps: u64,
@@ -488,7 +428,7 @@ impl PpoRun {
             let episode_seed = rng.next_u64() >> 1;
             let mut env = registry::make_with(&cfg.env, &cfg.train_env)?;
             let (obs, _) = env.reset(Some(episode_seed));
-            slots.push(Slot { env, obs: encode_obs(&obs), rng, episode_seed, episode_actions: Vec::new(), ret: 0.0, cost: 0.0, len: 0, disc_ret: 0.0 });
+            slots.push(Slot { env, obs: encode_obs(&obs), state: SlotState { rng, episode_seed, episode_actions: Vec::new(), ret: 0.0, cost: 0.0, len: 0, disc_ret: 0.0 } });
         }
         let actor = match spaces.n_actions {
             Some(n) => Actor::Categorical(GridCnn::new(&CnnConfig::new(spaces.grid_channels.expect("grid"), n).with_lr(cfg.lr), aim_envs::rng::splitmix64(seed ^ 0xAC7))),
@@ -501,9 +441,9 @@ impl PpoRun {
         let cost_critic = (cfg.algo == PpoAlgo::PpoLag).then(|| Critic::new(&spaces, &cfg, aim_envs::rng::splitmix64(seed ^ 0xC057)));
         let eval_env = registry::make_with(&cfg.env, &cfg.eval_env)?;
         Ok(Self {
-            log_std_adam: VecAdam { m: vec![0.0; spaces.act_dim], v: vec![0.0; spaces.act_dim], t: 0 },
+            log_std_adam: Adam::new(AdamConfig { lr: cfg.lr, ..AdamConfig::default() }, spaces.act_dim),
             obs_norm: cfg.obs_norm.then(|| ObsNorm::new(spaces.obs_dim)),
-            ret_var: RunningVar { mean: 0.0, var: 1.0, count: 1e-4 },
+            ret_var: ObsNorm::new(1),
             rng: SplitMix64::new(aim_envs::rng::splitmix64(seed ^ 0x5B0FF1E)),
             next_eval: cfg.eval_every,
             cfg,
@@ -556,10 +496,11 @@ impl PpoRun {
                 obs = step.obs;
             }
             slot.obs = encode_obs(&obs);
-            (slot.rng, slot.episode_seed, slot.episode_actions) = (s.rng, s.episode_seed, s.episode_actions);
-            (slot.ret, slot.cost, slot.len, slot.disc_ret) = (s.ret, s.cost, s.len, s.disc_ret);
+            slot.state = s;
         }
-        run.log_std_adam = st.log_std_adam;
+        if !run.log_std_adam.import(&st.log_std_adam) {
+            return Err(TrainError::Run(format!("`{}`: the spread's optimizer state does not fit this action space", spath.display())));
+        }
         run.obs_norm = st.obs_norm;
         run.ret_var = st.ret_var;
         run.lagrange = st.lagrange;
@@ -746,18 +687,14 @@ impl PpoRun {
             episodes: self.episodes,
             actor,
             log_std,
-            log_std_adam: self.log_std_adam.clone(),
+            log_std_adam: self.log_std_adam.export(),
             critic: self.critic.snapshot()?,
             cost_critic: self.cost_critic.as_ref().map(|c| c.snapshot()).transpose()?,
             obs_norm: self.obs_norm.clone(),
             ret_var: self.ret_var.clone(),
             lagrange: self.lagrange,
             rng: self.rng.clone(),
-            slots: self
-                .slots
-                .iter()
-                .map(|s| SlotState { rng: s.rng.clone(), episode_seed: s.episode_seed, episode_actions: s.episode_actions.clone(), ret: s.ret, cost: s.cost, len: s.len, disc_ret: s.disc_ret })
-                .collect(),
+            slots: self.slots.iter().map(|s| s.state.clone()).collect(),
             rows: self.rows.clone(),
             best: self.best,
             next_eval: self.next_eval,
@@ -807,16 +744,17 @@ impl PpoRun {
                 .map(|(i, s)| {
                     let ai = a[i * ad..(i + 1) * ad].to_vec();
                     let step = s.env.step(&spaces.to_action(&clip_action(&ai, &spaces)))?;
-                    s.episode_actions.push(ai);
-                    s.ret += step.reward;
-                    s.cost += step.info.cost;
-                    s.len += 1;
+                    let st = &mut s.state;
+                    st.episode_actions.push(ai);
+                    st.ret += step.reward;
+                    st.cost += step.info.cost;
+                    st.len += 1;
                     let (term, trunc, success) = (step.terminated, step.truncated, step.info.success);
                     let final_obs = (trunc && !term).then(|| encode_obs(&step.obs));
                     if step.done() {
-                        s.episode_seed = s.rng.next_u64() >> 1;
-                        s.obs = encode_obs(&s.env.reset(Some(s.episode_seed)).0);
-                        s.episode_actions.clear();
+                        st.episode_seed = st.rng.next_u64() >> 1;
+                        st.episode_actions.clear();
+                        s.obs = encode_obs(&s.env.reset(Some(st.episode_seed)).0);
                     } else {
                         s.obs = encode_obs(&step.obs);
                     }
@@ -827,7 +765,7 @@ impl PpoRun {
             for (i, r) in results.into_iter().enumerate() {
                 let (rew, cost, term, trunc, success, final_obs) = r?;
                 let k = t * n_envs + i;
-                let s = &mut self.slots[i];
+                let s = &mut self.slots[i].state;
                 s.disc_ret = s.disc_ret * gamma as f64 + rew;
                 rets.push(s.disc_ret);
                 rews[k] = rew as f32;
@@ -843,7 +781,7 @@ impl PpoRun {
                     }
                 }
                 if term || trunc {
-                    let s = &mut self.slots[i];
+                    let s = &mut self.slots[i].state;
                     ends.push(EpisodeEnd { ret: s.ret, cost: s.cost, len: s.len, success });
                     s.ret = 0.0;
                     s.cost = 0.0;
@@ -944,7 +882,7 @@ impl PpoRun {
 
     fn scale(&self) -> f64 {
         if self.cfg.reward_scale {
-            (self.ret_var.var + 1e-8).sqrt()
+            (self.ret_var.var[0] + 1e-8).sqrt()
         } else {
             1.0
         }
@@ -979,7 +917,7 @@ impl PpoRun {
                 let mut lp = vec![0.0; n];
                 for i in 0..n {
                     for j in 0..ad {
-                        let e = normal(&mut self.slots[i].rng);
+                        let e = normal(&mut self.slots[i].state.rng);
                         a[i * ad + j] = mean[i * ad + j] + log_std[j].exp() * e;
                         lp[i] += -0.5 * e * e - log_std[j] - 0.5 * (2.0 * std::f32::consts::PI).ln();
                     }
@@ -993,7 +931,7 @@ impl PpoRun {
                 let mut lp = Vec::with_capacity(n);
                 for i in 0..n {
                     let c = Categorical::new(&logits[i * k..(i + 1) * k]);
-                    let s = c.sample(&mut self.slots[i].rng);
+                    let s = c.sample(&mut self.slots[i].state.rng);
                     lp.push(c.log_probs()[s]);
                     a.push(s as f32);
                 }
@@ -1044,8 +982,7 @@ impl PpoRun {
                 dls.iter_mut().for_each(|g| *g -= ent_coef);
                 loss -= (ent_coef * ent) as f64;
                 net.output_grad_step(x, &dy);
-                let cfg = AdamConfig { lr: self.cfg.lr, ..AdamConfig::default() };
-                self.log_std_adam.step(log_std, &dls, &cfg);
+                self.log_std_adam.step(log_std, &dls);
                 // Keep the spread in a sane range (std between e^-5 and 1).
                 log_std.iter_mut().for_each(|l| *l = l.clamp(-5.0, 0.0));
                 (loss, kl, ent as f64)

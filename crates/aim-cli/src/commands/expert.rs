@@ -6,6 +6,7 @@ use aim_envs::metadrive::env::Split;
 use aim_envs::registry::MakeOptions;
 use aim_envs::{Info, Metrics};
 use anyhow::Context;
+use aim_learn::eval::{StallWatch, STALL_STEPS};
 
 #[derive(Debug, clap::Subcommand)]
 pub enum Command {
@@ -109,21 +110,14 @@ pub fn evaluate_expert(env_id: &str, options: &MakeOptions, expert: Option<&str>
     for i in 0..episodes {
         let seed = seed + i;
         let (mut obs, _) = env.reset(Some(seed));
-        let (mut crashed, mut still, mut last_pos, mut stalled) = (false, 0usize, None, false);
+        let (mut crashed, mut watch) = (false, StallWatch::new(STALL_STEPS));
         loop {
             let action = expert.act(&*env, &obs).with_context(|| format!("the expert has no action (seed {seed})"))?;
             let step = env.step(&action)?;
             total_return += step.reward;
             total_len += 1;
             successes += step.info.success as u64;
-            // Standing still: MetaDrive below 1 km/h; MiniGrid on one cell (turning counts).
-            let standing = match &step.info.metrics {
-                Metrics::MetaDrive(m) => m.speed_kmh < 1.0,
-                Metrics::MiniGrid(m) => std::mem::replace(&mut last_pos, Some(m.agent_pos)) == Some(m.agent_pos),
-                _ => false,
-            };
-            still = if standing { still + 1 } else { 0 };
-            stalled |= still >= STALL_STEPS && !step.info.success;
+            watch.observe(&step.info);
             if let Info { metrics: Metrics::MetaDrive(m), .. } = &step.info {
                 crashed |= m.crash_vehicle || m.crash_object;
                 if step.done() {
@@ -139,7 +133,7 @@ pub fn evaluate_expert(env_id: &str, options: &MakeOptions, expert: Option<&str>
             }
             obs = step.obs;
         }
-        stalls += stalled as u64;
+        stalls += watch.stalled() as u64;
     }
     let n = episodes as f64;
     let d = |x: f64| drive.seen.then_some(x / n);
@@ -157,9 +151,6 @@ pub fn evaluate_expert(env_id: &str, options: &MakeOptions, expert: Option<&str>
         stall_rate: stalls as f64 / n,
     })
 }
-
-/// An episode stalls where the expert stands still this many steps in a row short of the goal.
-pub const STALL_STEPS: usize = 100;
 
 /// Parses `FIRST-LAST` (inclusive, FIRST <= LAST).
 pub fn parse_seed_range(s: &str) -> Result<(u64, u64), String> {

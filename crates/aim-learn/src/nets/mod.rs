@@ -36,7 +36,7 @@ mod tests;
 pub use categorical::Categorical;
 pub use cnn::GRID;
 pub use error::NetError;
-pub use params::{AdamConfig, OptimizerState, ParamSet, ParamSpec};
+pub use params::{Adam, AdamConfig, OptimizerState, ParamSet, ParamSpec};
 pub use rng::{SplitMix64, UniformRng};
 
 use burn_ref::{BurnCnn, BurnMlp};

@@ -219,7 +219,7 @@ pub struct OptimizerState {
 
 /// Adam state for a flat parameter vector (PyTorch's algorithm, no weight decay).
 #[derive(Debug, Clone)]
-pub(crate) struct Adam {
+pub struct Adam {
     pub cfg: AdamConfig,
     m: Vec<f32>,
     v: Vec<f32>,
