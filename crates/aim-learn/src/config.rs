@@ -79,6 +79,11 @@ pub struct TrainConfig {
     /// episodes with an evaluation), so a kill loses at most that much work; 0: episode ends only.
     #[serde(default = "default_save_every")]
     pub save_every: u64,
+    /// Write the per-step log `steps.csv.gz` (who acted, a_r and a_h, Q^I and beta, reward,
+    /// cost, the pose: [`crate::steplog`]), what `aim report` draws most figures from. Off by
+    /// default for `aim train` (`--log-steps`), on in sweeps.
+    #[serde(default)]
+    pub log_steps: bool,
     /// The simulated human (`bfs` on MiniGrid; `planner`, `ppo` or `ppo-sampled` on MetaDrive);
     /// default: the environment's own ([`EnvSpec::default_expert`]).
     #[serde(default)]
@@ -313,6 +318,7 @@ impl TrainConfig {
             eval_seed_start: c.eval_seed_start,
             max_total_steps,
             save_every: c.save_every,
+            log_steps: c.log_steps,
             expert,
             methods,
             config: c,
@@ -345,6 +351,8 @@ pub struct Resolved {
     pub max_total_steps: u64,
     /// Save the state every this many environment steps too (0: never mid-episode).
     pub save_every: u64,
+    /// Write the per-step log ([`crate::steplog`]).
+    pub log_steps: bool,
     /// The simulated human's name.
     pub expert: String,
     /// What the method's builder reads.

@@ -19,6 +19,7 @@ pub mod nets;
 pub mod neural_expert;
 pub mod ppo;
 pub mod state;
+pub mod steplog;
 pub mod train;
 
 pub use nets::{

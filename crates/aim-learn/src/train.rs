@@ -11,6 +11,7 @@
 //! - `config.toml`: the resolved configuration (every default filled in, [`crate::config`]);
 //! - `metrics.csv`: one row per evaluation (columns in [`MetricsRow`]);
 //! - `summary.json`: the final figures ([`Summary`]);
+//! - `steps.csv.gz` with `log_steps`: one row per environment step ([`crate::steplog`]);
 //! - `best.safetensors`, `last.safetensors`: what the method acts with (pi_r, or an ensemble) at
 //!   the best and at the last evaluation;
 //! - `state/state.safetensors`: everything needed to resume ([`crate::state`]), saved at the end
@@ -37,6 +38,7 @@ use crate::gate::Accounting;
 pub use crate::metrics::{CheckpointFigures, MetricsRow, Summary};
 use crate::metrics::{quarters, write_metrics, LossMeans};
 use crate::state::{self, EpisodeProgress, RunState, Scalars};
+use crate::steplog::{self, Actor, Event, StepLogWriter, StepRecord, Takeover};
 
 /// Written into a run directory whose training diverged (what happened, as JSON).
 pub const FAILED_FILE: &str = "failed.json";
@@ -139,6 +141,7 @@ impl Run {
     pub fn train(&mut self, dir: &Path, progress: &mut dyn FnMut(&Progress) -> bool) -> Result<Summary, TrainError> {
         let start = Instant::now();
         let wall = |offset: f64| offset + start.elapsed().as_secs_f64();
+        let mut log = self.open_step_log(dir)?;
         while !self.done() {
             // One episode (or the rest of one, resumed from a state saved in its middle).
             let seed = self.cfg.train_seed(self.acc.episodes);
@@ -161,12 +164,38 @@ impl Run {
                 let a_h = spaces.from_action(&self.expert.act(&*self.env, &obs)?);
                 let warming = self.method.in_warm_up();
                 let control = self.method.gate(&self.learner, &s, &a_r, &a_h);
+                let logged = log.is_some().then(|| (self.method.step_values(&self.learner, &s, &a_r), steplog::pose(&*self.env)));
                 let a = if control.expert_acts { &a_h } else { &a_r };
                 let step = self.env.step(&spaces.to_action(a))?;
                 self.episode_actions.push(a.clone());
                 let s_next = encode_obs(&step.obs);
                 let t = Transition { obs: s, action: a.clone(), next_obs: s_next.clone(), terminated: step.terminated, agent_action: a_r.clone() };
                 let takeover_start = self.acc.record(control);
+                if let (Some(log), Some((v, pose))) = (&mut log, logged) {
+                    // Control went back to the agent: the previous step of this episode was the
+                    // expert's.
+                    let back = self.episode_actions.len() > 1 && self.control_log.last().is_some_and(|c| c & 1 == 1) && !control.expert_acts;
+                    let r = StepRecord {
+                        step: self.acc.total_steps,
+                        expert_involved: self.acc.expert_involved_steps,
+                        expert_data: self.acc.expert_data,
+                        episode: self.acc.episodes,
+                        actor: if control.expert_acts { Actor::Expert } else { Actor::Agent },
+                        involved: control.expert_involved,
+                        warm_up: warming,
+                        takeover: if takeover_start { Takeover::Start } else if back { Takeover::End } else { Takeover::None },
+                        q_i: v.q_i,
+                        beta: v.beta,
+                        uncertainty: v.uncertainty,
+                        reward: step.reward,
+                        cost: step.info.cost,
+                        event: Event::of(&step),
+                        pose,
+                        a_r: a_r.clone(),
+                        a_h: a_h.clone(),
+                    };
+                    log.push(&r).map_err(|e| self.log_error(dir, e))?;
+                }
                 if control.expert_acts {
                     self.learner.human.push_step(&t, takeover_start);
                 } else {
@@ -195,6 +224,7 @@ impl Run {
                     // On long episodes too, a kill loses at most `save_every` steps.
                     self.episode_evaluated = evaluated;
                     self.check_weights(dir)?;
+                    self.flush_step_log(dir, &mut log)?;
                     state::save(&self.state(wall(self.wall_offset))?, dir)?;
                 }
             }
@@ -205,6 +235,7 @@ impl Run {
             self.losses.add(l);
             if evaluated && !self.done() {
                 self.check_weights(dir)?;
+                self.flush_step_log(dir, &mut log)?;
                 state::save(&self.state(wall(self.wall_offset))?, dir)?;
             }
         }
@@ -214,9 +245,36 @@ impl Run {
         }
         let summary = self.summary(wall(self.wall_offset));
         self.check_weights(dir)?;
+        self.flush_step_log(dir, &mut log)?;
         state::save(&self.state(wall(self.wall_offset))?, dir)?;
         state::write_atomic(&dir.join("summary.json"), serde_json::to_string_pretty(&summary).expect("json").as_bytes())?;
+        if let Some(log) = log {
+            log.finish().map_err(|e| self.log_error(dir, e))?;
+        }
         Ok(summary)
+    }
+
+    /// The per-step log, when the run keeps one: a fresh one at the start, else the one the
+    /// run wrote so far, cut back to the saved state.
+    fn open_step_log(&self, dir: &Path) -> Result<Option<StepLogWriter>, TrainError> {
+        if !self.cfg.log_steps {
+            return Ok(None);
+        }
+        let act_dim = self.learner.spaces.act_dim;
+        let steps = self.acc.total_steps;
+        let w = if steps == 0 { StepLogWriter::create(dir, act_dim) } else { StepLogWriter::resume(dir, act_dim, steps) };
+        w.map(Some).map_err(|e| self.log_error(dir, e))
+    }
+
+    fn flush_step_log(&self, dir: &Path, log: &mut Option<StepLogWriter>) -> Result<(), TrainError> {
+        match log {
+            Some(l) => l.flush().map_err(|e| self.log_error(dir, e)),
+            None => Ok(()),
+        }
+    }
+
+    fn log_error(&self, dir: &Path, error: std::io::Error) -> TrainError {
+        TrainError::Io { what: "cannot write the step log", path: dir.join(steplog::LIVE_FILE), error }
     }
 
     /// The health check after every update: a non-finite loss stops the run.
@@ -586,6 +644,39 @@ mod tests {
             let a: Vec<MetricsRow> = without_wall(read_rows(&whole.path().join("r")));
             let b: Vec<MetricsRow> = without_wall(read_rows(&dir));
             assert_eq!(a, b, "{method}");
+        }
+    }
+
+    #[test]
+    fn the_step_log_has_a_row_per_step_and_an_interrupted_run_logs_the_same() {
+        for method in [MethodKind::Aim, MethodKind::ThriftyDagger] {
+            let cfg = || TrainConfig { log_steps: true, ..tiny(method, 2) };
+            let whole = tempfile::tempdir().unwrap();
+            let full = start(cfg(), &whole.path().join("r"), &mut |_| true).unwrap();
+            let cut = tempfile::tempdir().unwrap();
+            let dir = cut.path().join("r");
+            assert!(matches!(start(cfg(), &dir, &mut |p| p.total_steps < 90).unwrap_err(), TrainError::Interrupted));
+            assert!(dir.join(steplog::LIVE_FILE).exists() && !dir.join(steplog::FILE).exists());
+            resume(&dir, &mut |_| true).unwrap();
+            let a = steplog::read(&whole.path().join("r").join(steplog::FILE)).unwrap();
+            let b = steplog::read(&dir.join(steplog::FILE)).unwrap();
+            assert!(!dir.join(steplog::LIVE_FILE).exists());
+            assert_eq!(a, b, "{method}");
+            let rows = &a.rows;
+            assert_eq!(rows.len() as u64, full.total_steps, "{method}");
+            assert!(rows.iter().enumerate().all(|(i, r)| r.step == i as u64 + 1));
+            assert_eq!(rows.iter().filter(|r| r.actor == Actor::Expert).count() as u64, full.expert_data);
+            assert_eq!(rows.last().unwrap().expert_involved, full.expert_involved_steps);
+            assert_eq!(rows.iter().filter(|r| r.takeover == Takeover::Start).count() as u64, full.takeovers);
+            // Every episode ends with its event, but the last, which the budget may cut.
+            let ended = rows.iter().filter(|r| r.event != Event::None).count() as u64;
+            assert!(ended == full.episodes || ended + 1 == full.episodes, "{ended} of {}", full.episodes);
+            assert!(rows.iter().all(|r| r.pose.is_some() && r.a_r.len() == 1 && r.a_h.len() == 1));
+            let gated = rows.iter().filter(|r| !r.warm_up);
+            match method {
+                MethodKind::Aim => assert!(gated.clone().all(|r| r.q_i.is_some() && r.beta.is_some())),
+                _ => assert!(gated.clone().all(|r| r.uncertainty.is_some() && r.q_i.is_none())),
+            }
         }
     }
 

@@ -43,6 +43,10 @@ pub struct SweepArgs {
     /// authors' MetaDrive schedule).
     #[arg(long, value_enum)]
     preset: Option<super::preset::Preset>,
+    /// Do not write the runs' per-step logs (`steps.csv.gz`, on by default: `aim report` draws
+    /// most figures from them).
+    #[arg(long)]
+    no_log_steps: bool,
     /// Print one JSON object (the runs' summaries and the failed runs) instead of the table.
     #[arg(long)]
     json: bool,
@@ -218,6 +222,9 @@ pub fn run(args: SweepArgs) -> anyhow::Result<ExitCode> {
                 } else {
                     cmd.args(["--env", &spec.env, "--method", method.name(), "--seed", &seed.to_string(), "--budget", &spec.budget.to_string()]);
                     cmd.arg("--out").arg(&dir);
+                    if !args.no_log_steps {
+                        cmd.arg("--log-steps");
+                    }
                     if let Some(c) = &shared_config {
                         cmd.arg("--config").arg(c);
                     }

@@ -90,6 +90,10 @@ pub struct TrainArgs {
     /// MetaDrive: build the out-ramp along its road (upstream lays it across; see the README).
     #[arg(long)]
     ramp_fix: bool,
+    /// Write the per-step log `steps.csv.gz` (who acted, a_r, a_h, Q^I, beta, reward, cost,
+    /// pose), which most figures of `aim report` need.
+    #[arg(long)]
+    log_steps: bool,
     /// Threads of the network kernels (default: all cores).
     #[arg(long)]
     threads: Option<usize>,
@@ -200,6 +204,9 @@ fn config_from(args: &TrainArgs) -> anyhow::Result<TrainConfig> {
     if args.ramp_fix {
         cfg.env.ramp_fix = Some(true);
     }
+    if args.log_steps {
+        cfg.log_steps = true;
+    }
     Ok(cfg)
 }
 
@@ -228,6 +235,7 @@ fn run_changing_flags(a: &TrainArgs) -> Vec<&'static str> {
         ("--split", a.split.is_some()),
         ("--eval-split", a.eval_split.is_some()),
         ("--ramp-fix", a.ramp_fix),
+        ("--log-steps", a.log_steps),
     ];
     set.into_iter().filter(|(_, on)| *on).map(|(name, _)| name).collect()
 }

@@ -39,7 +39,7 @@
 //! next action instead of the max over a'. With Q^I = +1 meaning "the expert would intervene",
 //! the printed max takes the most intervention-prone action at s', not the agent's.
 
-use super::{decode_state, encode_state, Learner, Losses, Method, MethodKind, StateError};
+use super::{decode_state, encode_state, Learner, Losses, Method, MethodKind, StateError, StepValues};
 use crate::agent::{QLabel, QNet};
 use crate::buffer::{sample_indices, sample_union};
 use crate::gate::{action_differs, quantile, Control, Phase, RobotGate, WarmUp, WarmUpDone, WarmUpEnd};
@@ -351,6 +351,10 @@ impl Method for Aim {
 
     fn in_warm_up(&self) -> bool {
         self.gate.in_warm_up()
+    }
+
+    fn step_values(&self, _l: &Learner, s: &[f32], a_r: &[f32]) -> StepValues {
+        StepValues { q_i: Some(self.proxy_q.q(s, a_r)[0] as f64), beta: self.beta.is_finite().then_some(self.beta), uncertainty: None }
     }
 
     fn gate_values(&self) -> Vec<(&'static str, Option<f64>)> {

@@ -31,7 +31,7 @@
 //! `tau = Some(t)` adds Menda's discrepancy rule ||a_r - a_h||^2 > t (squared, like every other
 //! distance here) and then counts every step as expert-involved.
 
-use super::{decode_state, encode_state, Learner, Losses, Method, MethodKind, StateError};
+use super::{decode_state, encode_state, Learner, Losses, Method, MethodKind, StateError, StepValues};
 use crate::agent::Spaces;
 use crate::ensemble::{Ensemble, EnsembleState};
 use crate::gate::{action_differs, action_distance, Control, Phase, RobotGate, WarmUp};
@@ -162,6 +162,10 @@ impl Method for EnsembleDagger {
     }
 
     /// chi (the switch-to-human threshold) and eps (the switch-back threshold).
+    fn step_values(&self, _l: &Learner, s: &[f32], _a_r: &[f32]) -> StepValues {
+        StepValues { uncertainty: Some(self.ensemble.variance(s)[0] as f64 - self.chi()), ..StepValues::default() }
+    }
+
     fn gate_values(&self) -> Vec<(&'static str, Option<f64>)> {
         let gated = !self.gate.in_warm_up();
         vec![("ensemble_dagger.chi", gated.then_some(self.chi())), ("ensemble_dagger.eps", gated.then_some(self.eps))]

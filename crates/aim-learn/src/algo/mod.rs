@@ -286,6 +286,17 @@ pub fn decode_state<T: serde::de::DeserializeOwned>(method: MethodKind, json: &s
     serde_json::from_str(json).map_err(|error| StateError { method: method.name(), error })
 }
 
+/// The gate's values at one step, for the per-step log.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct StepValues {
+    /// AIM: the proxy value Q^I(s, a_r).
+    pub q_i: Option<f64>,
+    /// AIM: the switch-to-human threshold beta.
+    pub beta: Option<f64>,
+    /// Ensembles: Var(a_r) minus the switch-to-human threshold (positive: the gate asks).
+    pub uncertainty: Option<f64>,
+}
+
 /// One interactive learning method.
 pub trait Method: Send {
     fn kind(&self) -> MethodKind;
@@ -307,6 +318,13 @@ pub trait Method: Send {
     /// `ensemble_dagger.chi`, ...); the same names at every call, None where not set yet.
     fn gate_values(&self) -> Vec<(&'static str, Option<f64>)> {
         Vec::new()
+    }
+
+    /// What the per-step log records of the gate at state `s` with proposal `a_r`
+    /// ([`crate::steplog`]): AIM's Q^I(s, a_r) and beta, an ensemble's Var(a_r) minus its
+    /// threshold. Asked only when the run logs its steps.
+    fn step_values(&self, _learner: &Learner, _s: &[f32], _a_r: &[f32]) -> StepValues {
+        StepValues::default()
     }
 
     /// Still in a warm-up (AIM's human-gated trajectories, the ensembles' BC steps).

@@ -48,7 +48,7 @@
 //! current networks (the networks train every step here; Hoque's retrained per round and used
 //! the values recorded while acting). Time-limit ends bootstrap (they are not terminal).
 
-use super::{decode_state, encode_state, Learner, Losses, Method, MethodKind, StateError};
+use super::{decode_state, encode_state, Learner, Losses, Method, MethodKind, StateError, StepValues};
 use crate::agent::{QLabel, QNet, Spaces};
 use crate::buffer::{sample_indices, Batch};
 use crate::ensemble::{Ensemble, EnsembleState};
@@ -395,6 +395,10 @@ impl Method for ThriftyDagger {
     }
 
     /// The four thresholds: beta_H and eps_H (switch to human), beta_R and eps_R (back).
+    fn step_values(&self, _l: &Learner, s: &[f32], _a_r: &[f32]) -> StepValues {
+        StepValues { uncertainty: Some(self.ensemble.variance(s)[0] as f64 - self.th.beta_h), ..StepValues::default() }
+    }
+
     fn gate_values(&self) -> Vec<(&'static str, Option<f64>)> {
         let g = |v: f64| (!self.gate.in_warm_up()).then_some(v);
         vec![
