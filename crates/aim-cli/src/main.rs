@@ -10,6 +10,7 @@ use clap::{Parser, Subcommand};
 
 mod commands;
 mod output;
+mod report;
 
 /// Robot-gated interactive imitation learning: AIM, its baselines, native environments.
 #[derive(Debug, Parser)]
@@ -40,6 +41,8 @@ enum Command {
     Expert(commands::expert::Command),
     /// Draw an environment top-down (PNG, or text in the terminal).
     Render(commands::render::Args),
+    /// The paper's figures from a run or a sweep (PNG, report.md, report.html).
+    Report(commands::report::Args),
     /// Speed benchmarks.
     #[command(subcommand)]
     Bench(commands::bench::Command),
@@ -56,6 +59,7 @@ fn run() -> anyhow::Result<ExitCode> {
         Command::Drive(cmd) => commands::drive::run(cmd),
         Command::Expert(cmd) => commands::expert::run(cmd),
         Command::Render(args) => commands::render::run(args),
+        Command::Report(args) => commands::report::run(args),
         Command::Bench(cmd) => commands::bench::run(cmd),
     }
 }

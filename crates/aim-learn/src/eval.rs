@@ -15,6 +15,9 @@ pub struct EvalResult {
     /// Mean route completion at the episode ends, where the environment has it (driving).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub route_completion: Option<f64>,
+    /// Share of episodes with a crash into a vehicle or an object (driving).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub crash_rate: Option<f64>,
 }
 
 /// Runs `episodes` episodes with seeds `seed_start..`, the policy acting alone and greedily.
@@ -26,9 +29,10 @@ pub fn evaluate(env: &mut dyn Env, policy: &Policy, spaces: &Spaces, episodes: u
 /// own actor, e.g. an ensemble).
 pub fn evaluate_with(env: &mut dyn Env, act: &mut dyn FnMut(&[f32]) -> Vec<f32>, spaces: &Spaces, episodes: u64, seed_start: u64) -> Result<EvalResult, aim_envs::EnvError> {
     let (mut successes, mut ret, mut len, mut cost) = (0u64, 0.0, 0u64, 0.0);
-    let mut route: Option<f64> = None;
+    let (mut route, mut crashes): (Option<f64>, u64) = (None, 0);
     for i in 0..episodes {
         let (mut obs, _) = env.reset(Some(seed_start + i));
+        let mut crashed = false;
         loop {
             let a = act(&encode_obs(&obs));
             let step = env.step(&spaces.to_action(&a))?;
@@ -38,17 +42,21 @@ pub fn evaluate_with(env: &mut dyn Env, act: &mut dyn FnMut(&[f32]) -> Vec<f32>,
             if step.info.success {
                 successes += 1;
             }
+            if let Metrics::MetaDrive(m) = &step.info.metrics {
+                crashed |= m.crash_vehicle || m.crash_object;
+            }
             if step.done() {
                 if let Metrics::MetaDrive(m) = &step.info.metrics {
                     *route.get_or_insert(0.0) += m.route_completion;
                 }
+                crashes += crashed as u64;
                 break;
             }
             obs = step.obs;
         }
     }
     let n = episodes.max(1) as f64;
-    Ok(EvalResult { episodes, success_rate: successes as f64 / n, mean_return: ret / n, mean_length: len as f64 / n, mean_cost: cost / n, route_completion: route.map(|r| r / n) })
+    Ok(EvalResult { episodes, success_rate: successes as f64 / n, mean_return: ret / n, mean_length: len as f64 / n, mean_cost: cost / n, crash_rate: route.is_some().then(|| crashes as f64 / n), route_completion: route.map(|r| r / n) })
 }
 
 /// Steps in a row standing still, short of the goal, after which an episode counts as stalled.

@@ -27,6 +27,9 @@ pub struct MetricsRow {
     pub route_completion: Option<f64>,
     /// Mean episode cost of the evaluation.
     pub mean_cost: f64,
+    /// Share of evaluation episodes with a crash (driving only).
+    #[serde(default)]
+    pub crash_rate: Option<f64>,
     /// Mean BC loss (PVP's TD3 actor: -mean Q) since the previous row.
     pub policy_loss: Option<f64>,
     /// The method's columns, by name, in the method's order.
@@ -34,7 +37,7 @@ pub struct MetricsRow {
     pub wall_s: f64,
 }
 
-const FIXED: &str = "expert_involved_steps,expert_data,total_steps,episodes,intervention_rate,window_intervention_rate,success_rate,mean_return,mean_length,route_completion,mean_cost,policy_loss";
+const FIXED: &str = "expert_involved_steps,expert_data,total_steps,episodes,intervention_rate,window_intervention_rate,success_rate,mean_return,mean_length,route_completion,mean_cost,crash_rate,policy_loss";
 
 impl MetricsRow {
     /// The CSV header of this row's columns.
@@ -52,7 +55,7 @@ impl MetricsRow {
     pub fn csv(&self) -> String {
         let o = |v: Option<f64>| v.map(|x| format!("{x}")).unwrap_or_default();
         let mut line = format!(
-            "{},{},{},{},{},{},{},{},{},{},{},{}",
+            "{},{},{},{},{},{},{},{},{},{},{},{},{}",
             self.expert_involved_steps,
             self.expert_data,
             self.total_steps,
@@ -64,6 +67,7 @@ impl MetricsRow {
             self.mean_length,
             o(self.route_completion),
             self.mean_cost,
+            o(self.crash_rate),
             o(self.policy_loss),
         );
         for (_, v) in &self.method {
@@ -186,6 +190,7 @@ mod tests {
             mean_length: 30.0,
             route_completion: None,
             mean_cost: 0.0,
+            crash_rate: None,
             policy_loss: Some(0.5),
             method: vec![("aim.proxy_q_loss".into(), Some(0.125)), ("aim.beta".into(), None)],
             wall_s: 1.23456,

@@ -210,7 +210,7 @@ impl Run {
                     expert_involved_steps: self.acc.expert_involved_steps,
                     budget: self.cfg.budget,
                     total_steps: self.acc.total_steps,
-                    last_eval: self.rows.last().map(|r| EvalResult { episodes: self.cfg.eval_episodes, success_rate: r.success_rate, mean_return: r.mean_return, mean_length: r.mean_length, mean_cost: r.mean_cost, route_completion: r.route_completion }),
+                    last_eval: self.rows.last().map(|r| EvalResult { episodes: self.cfg.eval_episodes, success_rate: r.success_rate, mean_return: r.mean_return, mean_length: r.mean_length, mean_cost: r.mean_cost, route_completion: r.route_completion, crash_rate: r.crash_rate }),
                 });
                 if !go_on {
                     return Err(TrainError::Interrupted);
@@ -339,6 +339,7 @@ impl Run {
             mean_length: r.mean_length,
             route_completion: r.route_completion,
             mean_cost: r.mean_cost,
+            crash_rate: r.crash_rate,
             policy_loss,
             method: method_columns,
             wall_s,

@@ -8,6 +8,7 @@ pub mod expert_train;
 pub mod preset;
 pub mod minigrid;
 pub mod render;
+pub mod report;
 pub mod sweep;
 pub mod train;
 

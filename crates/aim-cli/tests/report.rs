@@ -1,0 +1,110 @@
+//! `aim report` end to end: a tiny sweep's report builds every figure; bad input is named.
+
+mod common;
+
+use common::aim;
+
+fn text(b: &[u8]) -> String {
+    String::from_utf8_lossy(b).to_string()
+}
+
+/// Width and height of a PNG file (and that it decodes).
+fn png_size(path: &std::path::Path) -> (u32, u32) {
+    let file = std::fs::File::open(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let decoder = png::Decoder::new(std::io::BufReader::new(file));
+    let mut reader = decoder.read_info().unwrap_or_else(|e| panic!("{} is not a PNG: {e}", path.display()));
+    let mut buf = vec![0; reader.output_buffer_size()];
+    let info = reader.next_frame(&mut buf).unwrap_or_else(|e| panic!("{} does not decode: {e}", path.display()));
+    // Not a blank picture: several colours.
+    let mut colours: Vec<&[u8]> = buf[..info.buffer_size()].chunks(3).step_by(97).collect();
+    colours.sort();
+    colours.dedup();
+    assert!(colours.len() > 5, "{} looks blank", path.display());
+    (info.width, info.height)
+}
+
+#[test]
+fn a_tiny_sweeps_report_has_every_figure_and_lists_a_failed_run() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cfg = tmp.path().join("tiny.toml");
+    std::fs::write(
+        &cfg,
+        "eval_every = 50\neval_episodes = 2\nbatch_size = 64\n[aim]\nwarmup_trajectories = 1\n[thrifty_dagger]\nwarmup_steps = 20\n[ensemble_dagger]\nwarmup_steps = 20\n",
+    )
+    .unwrap();
+    let sweep = tmp.path().join("sweep");
+    let o = aim(&["sweep", "--env", "MetaDrive-Toy-v0", "--methods", "aim,thrifty-dagger,hg-dagger", "--seeds", "0-1", "--budget", "150", "--config", cfg.to_str().unwrap(), "--out", sweep.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    // Sweeps log every step by default.
+    assert!(sweep.join("aim__MetaDrive-Toy-v0__0/steps.csv.gz").is_file());
+    // One run failed: listed and left out.
+    let dead = sweep.join("hg-dagger__MetaDrive-Toy-v0__1");
+    std::fs::remove_file(dead.join("summary.json")).unwrap();
+    std::fs::write(dead.join("failed.json"), r#"{"reason":"diverged","message":"training diverged at environment step 7"}"#).unwrap();
+
+    let out = tmp.path().join("report");
+    let o = aim(&["report", sweep.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    assert!(text(&o.stderr).contains("hg-dagger__MetaDrive-Toy-v0__1: failed: training diverged at environment step 7"), "{}", text(&o.stderr));
+    let figures = [
+        ("curves.png", (1520, 1136)),
+        ("intervention.png", (1520, 616)),
+        ("deviation.png", (1100, 650)),
+        ("aim_gate.png", (1100, 650)),
+        // One panel per traced episode (one or two in so short a run).
+        ("uncertainty.png", (1300, 0)),
+        ("intervention_map.png", (0, 0)),
+    ];
+    let html = std::fs::read_to_string(out.join("report.html")).unwrap();
+    let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+    for (file, size) in figures {
+        let got = png_size(&out.join(file));
+        if size.1 == 0 && size.0 > 0 {
+            assert!(got.0 == size.0 && (got.1 == 520 || got.1 == 990), "{file}: {got:?}");
+        } else if size != (0, 0) {
+            assert_eq!(got, size, "{file}");
+        } else {
+            assert!(got.0 >= 900 && got.1 >= 300, "{file}: {got:?}");
+        }
+        assert!(html.contains(&format!("data-file=\"{file}\" src=\"data:image/png;base64,")), "the HTML embeds {file}");
+        assert!(md.contains(&format!("]({file})")), "report.md shows {file}");
+    }
+    assert!(!md.contains("Figures not drawn"), "{md}");
+    assert!(md.contains("hg-dagger__MetaDrive-Toy-v0__1: failed"), "{md}");
+    assert!(md.contains("aim sweep --env MetaDrive-Toy-v0 --methods aim,thrifty-dagger,hg-dagger"), "{md}");
+    assert!(html.contains("<table>") && html.contains("<td>thrifty-dagger</td>"), "the sweep's table in the HTML");
+}
+
+#[test]
+fn a_run_without_step_logs_gets_the_metrics_figures_and_is_told_how_to_log() {
+    let tmp = tempfile::tempdir().unwrap();
+    let run = tmp.path().join("run");
+    let o = aim(&["train", "--env", "MiniGrid-MultiRoom-N2-S4-v0", "--method", "bc", "--budget", "30", "--eval-every", "15", "--eval-episodes", "2", "--batch-size", "8", "--grad-steps", "1", "--out", run.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    assert!(!run.join("steps.csv.gz").exists(), "`aim train` logs steps only with --log-steps");
+    let o = aim(&["report", run.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    let out = run.join("report");
+    png_size(&out.join("curves.png"));
+    png_size(&out.join("intervention.png"));
+    assert!(!out.join("deviation.png").exists());
+    let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(md.contains("Figures not drawn") && md.contains("aim train --log-steps"), "{md}");
+    assert!(md.contains("| bc | 0 |"), "{md}");
+}
+
+#[test]
+fn a_directory_that_is_neither_a_run_nor_a_sweep_is_refused() {
+    let tmp = tempfile::tempdir().unwrap();
+    let o = aim(&["report", tmp.path().to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(text(&o.stderr).contains("is neither a run directory"), "{}", text(&o.stderr));
+    let o = aim(&["report", tmp.path().join("missing").to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(text(&o.stderr).contains("is not a directory"), "{}", text(&o.stderr));
+    // A sweep with no finished run.
+    std::fs::write(tmp.path().join("sweep.toml"), "env = \"MiniGrid-MultiRoom-N2-S4-v0\"\nmethods = [\"bc\"]\nseeds = [0]\nbudget = 10\n").unwrap();
+    let o = aim(&["report", tmp.path().to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(text(&o.stderr).contains("has no finished run"), "{}", text(&o.stderr));
+}
