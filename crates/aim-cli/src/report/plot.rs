@@ -131,7 +131,7 @@ fn bounds(p: &Panel) -> ((f64, f64), (f64, f64)) {
 
 /// Tick labels with as many decimals as the axis' span needs (steps: none).
 fn tick_format(span: f64) -> impl Fn(f64) -> String {
-    let decimals = if span >= 20.0 { 0 } else if span >= 2.0 { 1 } else { 2 };
+    let decimals = if span >= 20.0 { 0 } else { ((-(span / 5.0).log10()).ceil() as i64).clamp(1, 6) as usize };
     move |v| {
         let v = if v.abs() < 1e-9 { 0.0 } else { v };
         if decimals == 0 && v.abs() >= 10_000.0 {
