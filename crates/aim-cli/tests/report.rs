@@ -43,7 +43,7 @@ fn a_tiny_sweeps_report_has_every_figure_and_lists_a_failed_run() {
     std::fs::write(dead.join("failed.json"), r#"{"reason":"diverged","message":"training diverged at environment step 7"}"#).unwrap();
 
     let out = tmp.path().join("report");
-    let o = aim(&["report", sweep.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+    let o = aim(&["report", sweep.to_str().unwrap(), "--out", out.to_str().unwrap(), "--data-quality", "--bc-steps", "5", "--episodes", "1", "--proxy-value", "--proxy-steps", "5"]);
     assert!(o.status.success(), "{}", text(&o.stderr));
     assert!(text(&o.stderr).contains("hg-dagger__MetaDrive-Toy-v0__1: failed: training diverged at environment step 7"), "{}", text(&o.stderr));
     let figures = [
@@ -54,6 +54,8 @@ fn a_tiny_sweeps_report_has_every_figure_and_lists_a_failed_run() {
         // One panel per traced episode (one or two in so short a run).
         ("uncertainty.png", (1300, 0)),
         ("intervention_map.png", (0, 0)),
+        ("proxy_value.png", (1100, 696)),
+        ("data_quality.png", (1100, 696)),
     ];
     let html = std::fs::read_to_string(out.join("report.html")).unwrap();
     let md = std::fs::read_to_string(out.join("report.md")).unwrap();

@@ -6,6 +6,7 @@
 //! [`bench`](mod@bench): the network speed benchmark behind `aim bench nn`.
 
 pub mod agent;
+pub mod analysis;
 pub mod algo;
 pub mod bench;
 pub mod buffer;

@@ -541,6 +541,17 @@ pub fn resume(dir: &Path, progress: &mut dyn FnMut(&Progress) -> bool) -> Result
     run.train(dir, progress)
 }
 
+/// The resolved configuration, B_h, B_r and the per-step control log of the state saved in
+/// `dir` (for analyses of the collected data, [`crate::analysis`]).
+pub fn saved_buffers(cfg: &TrainConfig, dir: &Path) -> Result<(Resolved, Buffer, Buffer, Vec<u8>), TrainError> {
+    let mut run = Run::new(cfg)?;
+    if !dir.join("state").is_dir() {
+        return Err(TrainError::Run(format!("`{}` holds no saved state (state/): the run has not saved its data yet", dir.display())));
+    }
+    run.restore(dir)?;
+    Ok((run.cfg, run.learner.human, run.learner.novice, run.control_log))
+}
+
 /// Evaluates the weights at `path` (a run's `best.safetensors` or `last.safetensors`) with the
 /// run's configuration, on `episodes` episodes from `seed_start` (default: the run's
 /// evaluation seeds).

@@ -12,6 +12,23 @@ pub struct Args {
     /// Where the figures and the report go (default: DIR/report).
     #[arg(long)]
     out: Option<PathBuf>,
+    /// Also train, for each run, BC from scratch on its first T expert samples (T up to 2,000)
+    /// and evaluate it: the data-quality figure (minutes per run).
+    #[arg(long)]
+    data_quality: bool,
+    /// Adam steps of each BC training of --data-quality.
+    #[arg(long, default_value_t = 1000, value_parser = clap::value_parser!(u64).range(1..=1_000_000))]
+    bc_steps: u64,
+    /// Evaluation episodes of each BC policy of --data-quality (default: the run's).
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
+    episodes: Option<u64>,
+    /// Also train, at 10 points of each run, an AIM proxy value on the expert data collected so
+    /// far: the proxy-value figure.
+    #[arg(long)]
+    proxy_value: bool,
+    /// Adam steps of each proxy-value fit of --proxy-value.
+    #[arg(long, default_value_t = 200, value_parser = clap::value_parser!(u64).range(1..=1_000_000))]
+    proxy_steps: u64,
 }
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
@@ -20,7 +37,8 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     for (name, why) in &src.excluded {
         eprintln!("left out: {name}: {why}");
     }
-    let written = crate::report::write(&src, &out)?;
+    let opts = crate::report::Options { data_quality: args.data_quality, proxy_value: args.proxy_value, bc_steps: args.bc_steps as usize, episodes: args.episodes, proxy_steps: args.proxy_steps as usize };
+    let written = crate::report::write(&src, &out, &opts)?;
     for p in &written {
         println!("{}", p.display());
     }

@@ -498,6 +498,106 @@ fn intervention_map(src: &Source) -> anyhow::Result<Option<Figure>> {
     Ok(Some(Figure { file: "intervention_map.png".into(), title: "Where the methods ask for help".into(), caption, png }))
 }
 
+/// What `aim report` trains besides drawing (both off by default).
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Options {
+    /// BC from scratch on the first T expert samples of each run ([`aim_learn::analysis::data_quality`]).
+    pub data_quality: bool,
+    /// An AIM proxy value trained on each run's buffers ([`aim_learn::analysis::proxy_value`]).
+    pub proxy_value: bool,
+    /// Adam steps of each BC training.
+    pub bc_steps: usize,
+    /// Evaluation episodes of each BC policy (default: the run's).
+    pub episodes: Option<u64>,
+    /// Adam steps of each proxy-value fit.
+    pub proxy_steps: usize,
+}
+
+/// Sizes T of the data-quality figure.
+pub const DATA_SIZES: [usize; 6] = [50, 125, 250, 500, 1000, 2000];
+/// Points of the proxy-value figure.
+const PROXY_POINTS: usize = 10;
+
+/// BC from scratch on each run's first T expert samples.
+fn data_quality(src: &Source, env: &str, n_seeds: &str, opts: &Options) -> anyhow::Result<Figure> {
+    use rayon::prelude::*;
+    let results: Vec<anyhow::Result<(String, Vec<(usize, f64, f64)>)>> = src
+        .runs
+        .par_iter()
+        .map(|r| {
+            let data = aim_learn::analysis::load(&r.dir).with_context(|| format!("`{}`", r.dir.display()))?;
+            let episodes = opts.episodes.unwrap_or(data.cfg.eval_episodes);
+            let q = aim_learn::analysis::data_quality(&data, &DATA_SIZES, opts.bc_steps, episodes).with_context(|| format!("`{}`", r.dir.display()))?;
+            Ok((r.method.clone(), q))
+        })
+        .collect();
+    let mut by: Vec<(String, Vec<Vec<(f64, f64)>>)> = Vec::new();
+    for res in results {
+        let (m, q) = res?;
+        let curve: Vec<(f64, f64)> = q.iter().map(|x| (x.0 as f64, x.1)).collect();
+        match by.iter_mut().find(|(k, _)| *k == m) {
+            Some((_, v)) => v.push(curve),
+            None => by.push((m, vec![curve])),
+        }
+    }
+    let mut p = Panel { title: "BC from scratch on each method's first T expert samples".into(), x_label: "expert samples T (after the warm-up)".into(), y_label: "success rate".into(), y_range: Some((0.0, 1.0)), no_legend: true, ..Panel::default() };
+    for (m, curves) in &by {
+        // Mean over the seeds that collected T samples (no carrying forward here).
+        let mut xs: Vec<f64> = curves.iter().flatten().map(|p| p.0).collect();
+        xs.sort_by(|a, b| a.total_cmp(b));
+        xs.dedup();
+        let (mut line, mut band) = (Vec::new(), Vec::new());
+        for x in xs {
+            let v: Vec<f64> = curves.iter().filter_map(|c| c.iter().find(|p| p.0 == x).map(|p| p.1)).collect();
+            let (mu, sd) = mean_sd(&v);
+            line.push((x, mu));
+            band.push((x, mu - sd, mu + sd));
+        }
+        p.series.push(Series { label: m.clone(), color: color(m), points: line, band, dashed: false, dots: false });
+    }
+    let groups = by_method(&src.runs);
+    let png = plot::panels_png(&format!("{env}: the quality of the expert data each method asked for, mean ± sd over {n_seeds}"), &[p], 1, (1100, 600), &legend(&groups))?;
+    let caption = format!(
+        "A fresh policy trained by BC ({} Adam steps, the run's minibatch size and learning rate) on the first T expert-labelled samples each run collected after its warm-up, for T in {:?},          then evaluated alone on the run's evaluation episodes. A method's line stops at the most samples its runs collected; a point is the mean over the seeds that reached it.",
+        opts.bc_steps, DATA_SIZES
+    );
+    Ok(Figure { file: "data_quality.png".into(), title: "Data quality".into(), caption, png })
+}
+
+/// An AIM proxy value trained on each run's own buffers, on its agent's proposals.
+fn proxy_value(src: &Source, env: &str, n_seeds: &str, opts: &Options) -> anyhow::Result<Figure> {
+    use rayon::prelude::*;
+    let results: Vec<anyhow::Result<(String, Vec<(f64, f64)>)>> = src
+        .runs
+        .par_iter()
+        .map(|r| {
+            let data = aim_learn::analysis::load(&r.dir).with_context(|| format!("`{}`", r.dir.display()))?;
+            let c = aim_learn::analysis::proxy_value(&data, PROXY_POINTS, opts.proxy_steps);
+            Ok((r.method.clone(), c.into_iter().map(|(x, v)| (x as f64, v)).collect()))
+        })
+        .collect();
+    let groups = by_method(&src.runs);
+    let mut p = Panel { title: "mean Q^I(s, a_r) of a proxy value trained on the run's expert data".into(), x_label: "environment steps".into(), y_label: "proxy value Q^I(s, a_r)".into(), y_range: Some((-1.05, 1.05)), no_legend: true, ..Panel::default() };
+    let mut by: Vec<(String, Vec<Vec<(f64, f64)>>)> = Vec::new();
+    for res in results {
+        let (m, c) = res?;
+        match by.iter_mut().find(|(k, _)| *k == m) {
+            Some((_, v)) => v.push(c),
+            None => by.push((m, vec![c])),
+        }
+    }
+    for (m, cs) in &by {
+        let (line, band) = aggregate(cs);
+        p.series.push(Series { label: m.clone(), color: color(m), points: line, band, dashed: false, dots: false });
+    }
+    let png = plot::panels_png(&format!("{env}: how fast each agent aligns with the expert, mean ± sd over {n_seeds}"), &[p], 1, (1100, 600), &legend(&groups))?;
+    let caption = format!(
+        "At {PROXY_POINTS} points of each run, an AIM proxy value trained from scratch ({} Adam steps of J_AIM, Eq. 3: Q(s, a_h) -> -1, Q(s, a_r) -> +1 where the agent's proposal differed)          on the expert data collected so far, and its mean on the agent's proposals over the steps since the previous point. Lower: the agent proposes what the expert would do.",
+        opts.proxy_steps
+    );
+    Ok(Figure { file: "proxy_value.png".into(), title: "Proxy value of each method's agent".into(), caption, png })
+}
+
 /// The commands that produced the data.
 fn commands(src: &Source) -> Vec<String> {
     match &src.sweep {
@@ -517,7 +617,7 @@ fn commands(src: &Source) -> Vec<String> {
 }
 
 /// Builds every figure it can; returns them and the notes on those it could not.
-pub fn figures(src: &Source) -> anyhow::Result<(Vec<Figure>, Vec<String>)> {
+pub fn figures(src: &Source, opts: &Options) -> anyhow::Result<(Vec<Figure>, Vec<String>)> {
     let envs: Vec<&str> = {
         let mut e: Vec<&str> = src.runs.iter().map(|r| r.env.as_str()).collect();
         e.dedup();
@@ -559,6 +659,16 @@ pub fn figures(src: &Source) -> anyhow::Result<(Vec<Figure>, Vec<String>)> {
     match uncertainty(src, env)? {
         Some(f) => figs.push(f),
         None => notes.push("No uncertainty trace: it needs an Ensemble-DAgger or Thrifty-DAgger run with a per-step log and an episode of 20 steps or more after its warm-up.".into()),
+    }
+    if opts.proxy_value {
+        figs.push(proxy_value(src, env, &n_seeds, opts)?);
+    } else {
+        notes.push("No proxy-value figure (an AIM proxy value trained on each method's buffers): `aim report --proxy-value` trains it.".into());
+    }
+    if opts.data_quality {
+        figs.push(data_quality(src, env, &n_seeds, opts)?);
+    } else {
+        notes.push("No data-quality figure (BC from scratch on each method's first T expert samples): `aim report --data-quality` trains it.".into());
     }
     match intervention_map(src)? {
         Some(f) => figs.push(f),
@@ -609,8 +719,8 @@ fn md_block_to_html(md: &str) -> String {
 }
 
 /// Writes the figures, `report.md` and `report.html` into `out`; returns the written paths.
-pub fn write(src: &Source, out: &Path) -> anyhow::Result<Vec<PathBuf>> {
-    let (figs, notes) = figures(src)?;
+pub fn write(src: &Source, out: &Path, opts: &Options) -> anyhow::Result<Vec<PathBuf>> {
+    let (figs, notes) = figures(src, opts)?;
     std::fs::create_dir_all(out).with_context(|| format!("cannot create `{}`", out.display()))?;
     let mut written = Vec::new();
     for f in &figs {
@@ -622,7 +732,13 @@ pub fn write(src: &Source, out: &Path) -> anyhow::Result<Vec<PathBuf>> {
     let title = format!("{}: {} {}", env, if src.sweep.is_some() { "sweep" } else { "run" }, src.dir.display());
     let table = std::fs::read_to_string(src.dir.join("table.md")).ok();
     let cmds = commands(src);
-    let report_cmd = format!("aim report {} --out {}", src.dir.display(), out.display());
+    let report_cmd = format!(
+        "aim report {} --out {}{}{}",
+        src.dir.display(),
+        out.display(),
+        if opts.proxy_value { format!(" --proxy-value --proxy-steps {}", opts.proxy_steps) } else { String::new() },
+        if opts.data_quality { format!(" --data-quality --bc-steps {}", opts.bc_steps) } else { String::new() }
+    );
 
     let mut md = format!("# {title}\n\n");
     md.push_str("## How the data was made\n\n```\n");
