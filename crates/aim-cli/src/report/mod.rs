@@ -778,7 +778,7 @@ pub fn write(src: &Source, out: &Path, opts: &Options) -> anyhow::Result<Vec<Pat
     html.push_str("<style>body{font-family:'DejaVu Sans',Helvetica,Arial,sans-serif;max-width:1600px;margin:2em auto;padding:0 1.5em;color:#222;line-height:1.45}\
         h1{font-size:1.6em}h2{margin-top:1.6em;border-bottom:1px solid #ddd}figure{margin:1.5em 0}img{max-width:100%;border:1px solid #ddd}\
         figcaption{color:#444;max-width:70em}table{border-collapse:collapse;margin:1em 0}td,th{border:1px solid #ccc;padding:.3em .7em;text-align:right}\
-        td:first-child,th:first-child{text-align:left}pre{background:#f5f5f5;padding:.8em;overflow-x:auto}.note{color:#8a4b00}</style></head><body>\n");
+        td:first-child,th:first-child{text-align:left;white-space:nowrap}pre{background:#f5f5f5;padding:.8em;overflow-x:auto}.note{color:#8a4b00}</style></head><body>\n");
     write!(html, "<h1>{}</h1>\n<h2>How the data was made</h2>\n<pre>", html_escape(&title)).unwrap();
     for c in cmds.iter().chain(std::iter::once(&report_cmd)) {
         writeln!(html, "{}", html_escape(c)).unwrap();
