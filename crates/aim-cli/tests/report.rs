@@ -49,13 +49,13 @@ fn a_tiny_sweeps_report_has_every_figure_and_lists_a_failed_run() {
     let figures = [
         ("curves.png", (1520, 1136)),
         ("intervention.png", (1520, 616)),
-        ("deviation.png", (1100, 650)),
-        ("aim_gate.png", (1100, 650)),
+        ("deviation.png", (1300, 650)),
+        ("aim_gate.png", (1300, 650)),
         // One panel per traced episode (one or two in so short a run).
         ("uncertainty.png", (1300, 0)),
         ("intervention_map.png", (0, 0)),
-        ("proxy_value.png", (1100, 696)),
-        ("data_quality.png", (1100, 696)),
+        ("proxy_value.png", (1300, 696)),
+        ("data_quality.png", (1300, 696)),
     ];
     let html = std::fs::read_to_string(out.join("report.html")).unwrap();
     let md = std::fs::read_to_string(out.join("report.md")).unwrap();

@@ -17,7 +17,7 @@ pub struct Args {
     #[arg(long)]
     data_quality: bool,
     /// Adam steps of each BC training of --data-quality.
-    #[arg(long, default_value_t = 1000, value_parser = clap::value_parser!(u64).range(1..=1_000_000))]
+    #[arg(long, default_value_t = 3000, value_parser = clap::value_parser!(u64).range(1..=1_000_000))]
     bc_steps: u64,
     /// Evaluation episodes of each BC policy of --data-quality (default: the run's).
     #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]

@@ -339,7 +339,7 @@ fn deviation(src: &Source, env: &str, n_seeds: &str) -> anyhow::Result<Option<Fi
     if p.series.is_empty() {
         return Ok(None);
     }
-    let png = plot::panels_png(&format!("{env}: does the agent act as the expert would? mean ± sd over {n_seeds}"), &[p], 1, (1100, 600), &[])?;
+    let png = plot::panels_png(&format!("{env}: does the agent act as the expert would? ({n_seeds})"), &[p], 1, (1300, 600), &[])?;
     let caption = if discrete {
         format!("In windows of {win} environment steps, the share of states where the agent's proposal a_r is another action than the expert's a_h (f(a_r, a_h) = 1). On discrete actions every state counts as safety-critical.")
     } else {
@@ -379,7 +379,7 @@ fn aim_gate(src: &Source, env: &str) -> anyhow::Result<Option<Figure>> {
     if p.series.is_empty() {
         return Ok(None);
     }
-    let png = plot::panels_png(&format!("{env}: AIM's proxy value on the agent's actions"), &[p], 1, (1100, 600), &[])?;
+    let png = plot::panels_png(&format!("{env}: AIM's proxy value on the agent's actions"), &[p], 1, (1300, 600), &[])?;
     let caption = format!(
         "The mean over each window of {win} environment steps of AIM's proxy value Q^I(s, a_r) at the agent's proposals (Eq. 5: +1 where the expert would take over, -1 where not), \
          and the switch-to-human threshold beta it is compared with (Eq. 7; dashed). The agent asks for help where Q^I(s, a_r) > beta: as the agent aligns with the expert, Q^I falls."
@@ -430,8 +430,8 @@ fn uncertainty(src: &Source, env: &str) -> anyhow::Result<Option<Figure>> {
         p.span_labels = vec![("a human-gated expert would take over (f(a_r, a_h) = 1)".into(), human), (format!("{} asked: the expert acted", run.method), robot)];
         panels.push(p);
     }
-    let png = plot::panels_png(&format!("{env}: {} seed {}, the ensemble's uncertainty against the expert's judgement", run.method, run.seed), &panels, 1, (1300, 470), &[])?;
-    let caption = "Along the last two training episodes with 20 steps or more after the warm-up (their steps after it; the last may be cut by the budget): the ensemble's variance of a_r minus its switch-to-human threshold (above 0: the method asks), \
+    let png = plot::panels_png(&format!("{env}: {} seed {}, its uncertainty against the expert's judgement", run.method, run.seed), &panels, 1, (1300, 470), &[])?;
+    let caption = "Along the last two training episodes with 20 steps or more after the warm-up (their steps after it; the last may be cut by the budget): the ensemble's variance of a_r minus its switch-to-human threshold (above 0: the method asks; Thrifty-DAgger also asks where its risk critic says the agent may fail), \
         the steps where the agent's action differs from the expert's (where a human-gated expert, as in HG-DAgger, would take over), and where the expert acted."
         .to_string();
     Ok(Some(Figure { file: "uncertainty.png".into(), title: "Uncertainty against intervention".into(), caption, png }))
@@ -556,9 +556,9 @@ fn data_quality(src: &Source, env: &str, n_seeds: &str, opts: &Options) -> anyho
         p.series.push(Series { label: m.clone(), color: color(m), points: line, band, dashed: false, dots: false });
     }
     let groups = by_method(&src.runs);
-    let png = plot::panels_png(&format!("{env}: the quality of the expert data each method asked for, mean ± sd over {n_seeds}"), &[p], 1, (1100, 600), &legend(&groups))?;
+    let png = plot::panels_png(&format!("{env}: quality of the expert data each method asked for ({n_seeds})"), &[p], 1, (1300, 600), &legend(&groups))?;
     let caption = format!(
-        "A fresh policy trained by BC ({} Adam steps, the run's minibatch size and learning rate) on the first T expert-labelled samples each run collected after its warm-up, for T in {:?},          then evaluated alone on the run's evaluation episodes. A method's line stops at the most samples its runs collected; a point is the mean over the seeds that reached it.",
+        "A fresh policy trained by BC ({} Adam steps, the run's minibatch size and learning rate) on the first T expert-labelled samples each run collected after its warm-up, for T in {:?}, then evaluated alone on the run's evaluation episodes. A method's line stops at the most samples its runs collected; a point is the mean over the seeds that reached it.",
         opts.bc_steps, DATA_SIZES
     );
     Ok(Figure { file: "data_quality.png".into(), title: "Data quality".into(), caption, png })
@@ -590,9 +590,9 @@ fn proxy_value(src: &Source, env: &str, n_seeds: &str, opts: &Options) -> anyhow
         let (line, band) = aggregate(cs);
         p.series.push(Series { label: m.clone(), color: color(m), points: line, band, dashed: false, dots: false });
     }
-    let png = plot::panels_png(&format!("{env}: how fast each agent aligns with the expert, mean ± sd over {n_seeds}"), &[p], 1, (1100, 600), &legend(&groups))?;
+    let png = plot::panels_png(&format!("{env}: how fast each agent aligns with the expert ({n_seeds})"), &[p], 1, (1300, 600), &legend(&groups))?;
     let caption = format!(
-        "At {PROXY_POINTS} points of each run, an AIM proxy value trained from scratch ({} Adam steps of J_AIM, Eq. 3: Q(s, a_h) -> -1, Q(s, a_r) -> +1 where the agent's proposal differed)          on the expert data collected so far, and its mean on the agent's proposals over the steps since the previous point. Lower: the agent proposes what the expert would do.",
+        "At {PROXY_POINTS} points of each run, an AIM proxy value trained from scratch ({} Adam steps of J_AIM, Eq. 3: Q(s, a_h) -> -1, Q(s, a_r) -> +1 where the agent's proposal differed) on the expert data collected so far, and its mean on the agent's proposals over the steps since the previous point. Lower: the agent proposes what the expert would do.",
         opts.proxy_steps
     );
     Ok(Figure { file: "proxy_value.png".into(), title: "Proxy value of each method's agent".into(), caption, png })
