@@ -127,12 +127,15 @@ fn run_metadrive(args: &Args) -> anyhow::Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
-/// Encodes an RGB8 buffer as PNG.
+/// Encodes an RGB8 buffer as PNG (compressed hard: pictures and figures are mostly flat colour,
+/// and figures go into READMEs and HTML pages).
 pub fn encode_png(width: u32, height: u32, rgb: &[u8]) -> anyhow::Result<Vec<u8>> {
     let mut bytes = Vec::new();
     let mut enc = png::Encoder::new(&mut bytes, width, height);
     enc.set_color(png::ColorType::Rgb);
     enc.set_depth(png::BitDepth::Eight);
+    enc.set_compression(png::Compression::Best);
+    enc.set_adaptive_filter(png::AdaptiveFilterType::Adaptive);
     let mut writer = enc.write_header().context("encoding PNG")?;
     writer.write_image_data(rgb).context("encoding PNG")?;
     writer.finish().context("encoding PNG")?;

@@ -205,16 +205,21 @@ pub fn aggregate(curves: &[Vec<(f64, f64)>]) -> (Vec<(f64, f64)>, Vec<(f64, f64,
     (line, band)
 }
 
-/// The runs grouped by method, in order.
-fn by_method(runs: &[RunData]) -> Vec<(String, Vec<&RunData>)> {
-    let mut out: Vec<(String, Vec<&RunData>)> = Vec::new();
-    for r in runs {
-        match out.iter_mut().find(|(m, _)| *m == r.method) {
-            Some((_, v)) => v.push(r),
-            None => out.push((r.method.clone(), vec![r])),
+/// Items grouped by key, the keys in the order first seen.
+fn group<T>(items: impl IntoIterator<Item = (String, T)>) -> Vec<(String, Vec<T>)> {
+    let mut out: Vec<(String, Vec<T>)> = Vec::new();
+    for (k, v) in items {
+        match out.iter_mut().find(|(m, _)| *m == k) {
+            Some((_, vs)) => vs.push(v),
+            None => out.push((k, vec![v])),
         }
     }
     out
+}
+
+/// The runs grouped by method, in order.
+fn by_method(runs: &[RunData]) -> Vec<(String, Vec<&RunData>)> {
+    group(runs.iter().map(|r| (r.method.clone(), r)))
 }
 
 /// The shared legend of a figure: each method with its number of seeds.
@@ -531,15 +536,7 @@ fn data_quality(src: &Source, env: &str, n_seeds: &str, opts: &Options) -> anyho
             Ok((r.method.clone(), q))
         })
         .collect();
-    let mut by: Vec<(String, Vec<Vec<(f64, f64)>>)> = Vec::new();
-    for res in results {
-        let (m, q) = res?;
-        let curve: Vec<(f64, f64)> = q.iter().map(|x| (x.0 as f64, x.1)).collect();
-        match by.iter_mut().find(|(k, _)| *k == m) {
-            Some((_, v)) => v.push(curve),
-            None => by.push((m, vec![curve])),
-        }
-    }
+    let by = group(results.into_iter().collect::<anyhow::Result<Vec<_>>>()?.into_iter().map(|(m, q)| (m, q.iter().map(|x| (x.0 as f64, x.1)).collect::<Vec<(f64, f64)>>())));
     let mut p = Panel { title: "BC from scratch on each method's first T expert samples".into(), x_label: "expert samples T (after the warm-up)".into(), y_label: "success rate".into(), y_range: Some((0.0, 1.0)), no_legend: true, ..Panel::default() };
     for (m, curves) in &by {
         // Mean over the seeds that collected T samples (no carrying forward here).
@@ -578,14 +575,7 @@ fn proxy_value(src: &Source, env: &str, n_seeds: &str, opts: &Options) -> anyhow
         .collect();
     let groups = by_method(&src.runs);
     let mut p = Panel { title: "mean Q^I(s, a_r) of a proxy value trained on the run's expert data".into(), x_label: "environment steps".into(), y_label: "proxy value Q^I(s, a_r)".into(), y_range: Some((-1.05, 1.05)), no_legend: true, ..Panel::default() };
-    let mut by: Vec<(String, Vec<Vec<(f64, f64)>>)> = Vec::new();
-    for res in results {
-        let (m, c) = res?;
-        match by.iter_mut().find(|(k, _)| *k == m) {
-            Some((_, v)) => v.push(c),
-            None => by.push((m, vec![c])),
-        }
-    }
+    let by = group(results.into_iter().collect::<anyhow::Result<Vec<_>>>()?);
     for (m, cs) in &by {
         let (line, band) = aggregate(cs);
         p.series.push(Series { label: m.clone(), color: color(m), points: line, band, dashed: false, dots: false });

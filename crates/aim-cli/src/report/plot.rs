@@ -102,7 +102,7 @@ pub fn panels_png(title: &str, panels: &[Panel], cols: usize, panel_size: (u32, 
         }
         root.present().map_err(err)?;
     }
-    encode(w, h, &buf)
+    crate::commands::render::encode_png(w, h, &buf)
 }
 
 fn bounds(p: &Panel) -> ((f64, f64), (f64, f64)) {
@@ -217,21 +217,6 @@ fn draw_panel(p: &Panel, area: &DrawingArea<BitMapBackend<'_>, Shift>) -> anyhow
     Ok(())
 }
 
-/// PNG bytes of an RGB8 picture, compressed harder than `aim render`'s (figures are mostly flat
-/// colour and go into the README and the HTML page).
-fn encode(w: u32, h: u32, rgb: &[u8]) -> anyhow::Result<Vec<u8>> {
-    let mut bytes = Vec::new();
-    let mut enc = png::Encoder::new(&mut bytes, w, h);
-    enc.set_color(png::ColorType::Rgb);
-    enc.set_depth(png::BitDepth::Eight);
-    enc.set_compression(png::Compression::Best);
-    enc.set_adaptive_filter(png::AdaptiveFilterType::Adaptive);
-    let mut writer = enc.write_header().map_err(|e| anyhow::anyhow!("encoding PNG: {e}"))?;
-    writer.write_image_data(rgb).map_err(|e| anyhow::anyhow!("encoding PNG: {e}"))?;
-    writer.finish().map_err(|e| anyhow::anyhow!("encoding PNG: {e}"))?;
-    Ok(bytes)
-}
-
 /// A mark on a map overlay, in pixel coordinates of the map image.
 #[derive(Debug, Clone)]
 pub enum Mark {
@@ -294,5 +279,5 @@ pub fn maps_png(title: &str, maps: &[MapPanel], legend: &[(String, RGBColor)]) -
         }
         root.present().map_err(err)?;
     }
-    encode(w, h, &buf)
+    crate::commands::render::encode_png(w, h, &buf)
 }
