@@ -61,6 +61,32 @@ def main():
         venv.reset(seed=0)
         a = np.tile(np.array([0.0, 0.5], dtype=np.float32), (n, 1))
         print(f"aim MetaDrive-Safe-v0 vector N={n}: {rate(lambda: venv.step(a), n, args.seconds):,.0f} steps/s")
+    env = aim_iil.make("MetaDrive-Safe-v0")
+    env.reset(seed=0)
+
+    def md_step():
+        o, r, te, tr, _ = env.step(np.array([0.0, 0.5], dtype=np.float32))
+        if te or tr:
+            env.reset()
+
+    print(f"aim MetaDrive-Safe-v0 single env (gymnasium API): {rate(md_step, 1, args.seconds):,.0f} steps/s")
+    try:
+        # The real simulator (metadrive-simulator 0.4.3), headless, state observations; see
+        # scripts/README-real-metadrive.md for installing it without downloading assets.
+        from metadrive.envs.safe_metadrive_env import SafeMetaDriveEnv
+
+        real = SafeMetaDriveEnv(dict(use_render=False, num_scenarios=50, start_seed=100, traffic_density=0.05, log_level=50))
+        real.reset(seed=100)
+
+        def real_step():
+            o, r, te, tr, _ = real.step([0.0, 0.5])
+            if te or tr:
+                real.reset()
+
+        print(f"metadrive-simulator SafeMetaDriveEnv single env: {rate(real_step, 1, args.seconds):,.0f} steps/s")
+        real.close()
+    except ImportError:
+        print("metadrive-simulator not installed: pip install metadrive-simulator==0.4.3 (optional)")
 
 
 if __name__ == "__main__":
