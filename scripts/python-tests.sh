@@ -12,7 +12,17 @@ fi
 mkdir -p target
 venv=$(python3 -c 'import os, sys; print(os.path.abspath(sys.argv[1]))' "${1:-target/py-venv}")
 if [[ ! -x $venv/bin/python ]]; then
-  python3 -m venv "$venv"
+  if ! python3 -m venv "$venv" 2>/dev/null; then
+    # Debian's python3 comes without venv/ensurepip: install it where we may (CI runs as root).
+    rm -rf "$venv"
+    if command -v apt-get >/dev/null && [[ $(id -u) == 0 ]]; then
+      apt-get update -qq && apt-get install -y -qq python3-venv >/dev/null
+      python3 -m venv "$venv"
+    else
+      echo "python3 cannot make a venv: install python3-venv (Debian: apt-get install python3-venv)" >&2
+      exit 2
+    fi
+  fi
 fi
 "$venv/bin/pip" install -q --disable-pip-version-check "maturin>=1.5,<2" numpy "gymnasium>=1.0" pytest "minigrid==3.2.0"
 (cd python && VIRTUAL_ENV="$venv" PATH="$venv/bin:$PATH" CARGO_TARGET_DIR="$PWD/../target/py" maturin develop --release --quiet)

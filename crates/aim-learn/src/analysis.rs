@@ -7,12 +7,12 @@ use std::path::Path;
 
 use aim_envs::rng::{splitmix64, Pcg64};
 
-use crate::agent::{Policy, QLabel, QNet};
+use crate::agent::{Policy, QNet};
+use crate::algo::aim::aim_labels;
 use crate::buffer::{sample_indices, Batch, Buffer};
 use crate::config::Resolved;
 use crate::error::TrainError;
 use crate::eval::evaluate;
-use crate::gate::action_differs;
 
 /// A run's buffers in time order.
 pub struct RunData {
@@ -127,10 +127,7 @@ pub fn proxy_value(run: &RunData, points: usize, fit_steps: usize) -> Vec<(u64, 
             for i in 0..batch.len() {
                 let a_h = &batch.actions[i * ad..(i + 1) * ad];
                 let a_r = &batch.agent_actions[i * ad..(i + 1) * ad];
-                labels.push(QLabel { row: i, action: a_h.to_vec(), target: -1.0, weight: w });
-                if action_differs(a_r, a_h, eps, discrete) {
-                    labels.push(QLabel { row: i, action: a_r.to_vec(), target: 1.0, weight: w });
-                }
+                labels.extend(aim_labels(i, a_h, a_r, eps, discrete, w));
             }
             q.fit(&batch.obs, &labels);
         }

@@ -28,17 +28,24 @@ pub fn evaluate(env: &mut dyn Env, policy: &Policy, spaces: &Spaces, episodes: u
 /// [`evaluate`] with the agent's action given by `act` on the encoded observation (a method's
 /// own actor, e.g. an ensemble).
 pub fn evaluate_with(env: &mut dyn Env, act: &mut dyn FnMut(&[f32]) -> Vec<f32>, spaces: &Spaces, episodes: u64, seed_start: u64) -> Result<EvalResult, aim_envs::EnvError> {
+    evaluate_with_stalls(env, act, spaces, episodes, seed_start, STALL_STEPS).map(|(r, _)| r)
+}
+
+/// [`evaluate_with`], also returning the share of episodes that stalled ([`StallWatch`] with
+/// `stall_steps`).
+pub fn evaluate_with_stalls(env: &mut dyn Env, act: &mut dyn FnMut(&[f32]) -> Vec<f32>, spaces: &Spaces, episodes: u64, seed_start: u64, stall_steps: usize) -> Result<(EvalResult, f64), aim_envs::EnvError> {
     let (mut successes, mut ret, mut len, mut cost) = (0u64, 0.0, 0u64, 0.0);
-    let (mut route, mut crashes): (Option<f64>, u64) = (None, 0);
+    let (mut route, mut crashes, mut stalls): (Option<f64>, u64, u64) = (None, 0, 0);
     for i in 0..episodes {
         let (mut obs, _) = env.reset(Some(seed_start + i));
-        let mut crashed = false;
+        let (mut crashed, mut watch) = (false, StallWatch::new(stall_steps));
         loop {
             let a = act(&encode_obs(&obs));
             let step = env.step(&spaces.to_action(&a))?;
             ret += step.reward;
             cost += step.info.cost;
             len += 1;
+            watch.observe(&step.info);
             if step.info.success {
                 successes += 1;
             }
@@ -50,13 +57,15 @@ pub fn evaluate_with(env: &mut dyn Env, act: &mut dyn FnMut(&[f32]) -> Vec<f32>,
                     *route.get_or_insert(0.0) += m.route_completion;
                 }
                 crashes += crashed as u64;
+                stalls += watch.stalled() as u64;
                 break;
             }
             obs = step.obs;
         }
     }
     let n = episodes.max(1) as f64;
-    Ok(EvalResult { episodes, success_rate: successes as f64 / n, mean_return: ret / n, mean_length: len as f64 / n, mean_cost: cost / n, crash_rate: route.is_some().then(|| crashes as f64 / n), route_completion: route.map(|r| r / n) })
+    let r = EvalResult { episodes, success_rate: successes as f64 / n, mean_return: ret / n, mean_length: len as f64 / n, mean_cost: cost / n, crash_rate: route.is_some().then(|| crashes as f64 / n), route_completion: route.map(|r| r / n) };
+    Ok((r, stalls as f64 / n))
 }
 
 /// Steps in a row standing still, short of the goal, after which an episode counts as stalled.

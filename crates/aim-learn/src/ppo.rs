@@ -27,12 +27,12 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use aim_envs::registry::{self, MakeOptions};
-use aim_envs::{Env, Metrics};
+use aim_envs::Env;
 use rayon::prelude::*;
 
 use crate::agent::{encode_obs, Spaces};
 use crate::error::TrainError;
-use crate::eval::{StallWatch, STALL_STEPS};
+use crate::eval::{evaluate_with_stalls, STALL_STEPS};
 use crate::neural_expert::{normal, Actor, ExpertMeta, NeuralPolicy, ObsNorm, FORMAT};
 use crate::nets::{Adam, AdamConfig, Categorical, CnnConfig, GridCnn, MlpConfig, OptimizerState, PolicyMlp, SplitMix64, UniformRng, ValueMlp};
 use crate::state::write_atomic;
@@ -316,47 +316,20 @@ pub struct ExpertEval {
     pub stall_rate: f64,
 }
 
-/// Runs `act` alone for `episodes` episodes with seeds `seed..`, counting stalls.
+/// Runs `act` alone for `episodes` episodes with seeds `seed..`, counting stalls
+/// ([`crate::eval::evaluate_with_stalls`]).
 pub fn evaluate_policy(env: &mut dyn Env, act: &mut dyn FnMut(&[f32]) -> Vec<f32>, spaces: &Spaces, episodes: u64, seed: u64, stall_steps: usize) -> Result<ExpertEval, TrainError> {
-    let mut r = ExpertEval { episodes, ..ExpertEval::default() };
-    let (mut route, mut crash, mut drive) = (0.0, 0u64, false);
-    for i in 0..episodes {
-        let (mut obs, _) = env.reset(Some(seed + i));
-        let (mut watch, mut crashed) = (StallWatch::new(stall_steps), false);
-        loop {
-            let a = act(&encode_obs(&obs));
-            let step = env.step(&spaces.to_action(&a))?;
-            r.mean_return += step.reward;
-            r.mean_cost += step.info.cost;
-            r.mean_length += 1.0;
-            watch.observe(&step.info);
-            if let Metrics::MetaDrive(m) = &step.info.metrics {
-                drive = true;
-                crashed |= m.crash_vehicle || m.crash_object;
-            }
-            if step.info.success {
-                r.success_rate += 1.0;
-            }
-            if step.done() {
-                if let Metrics::MetaDrive(m) = &step.info.metrics {
-                    route += m.route_completion;
-                }
-                break;
-            }
-            obs = step.obs;
-        }
-        r.stall_rate += watch.stalled() as u8 as f64;
-        crash += crashed as u64;
-    }
-    let n = episodes.max(1) as f64;
-    for v in [&mut r.success_rate, &mut r.mean_return, &mut r.mean_cost, &mut r.mean_length, &mut r.stall_rate] {
-        *v /= n;
-    }
-    if drive {
-        r.route_completion = Some(route / n);
-        r.crash_rate = Some(crash as f64 / n);
-    }
-    Ok(r)
+    let (r, stall_rate) = evaluate_with_stalls(env, act, spaces, episodes, seed, stall_steps)?;
+    Ok(ExpertEval {
+        episodes,
+        success_rate: r.success_rate,
+        mean_return: r.mean_return,
+        mean_cost: r.mean_cost,
+        mean_length: r.mean_length,
+        route_completion: r.route_completion,
+        crash_rate: r.crash_rate,
+        stall_rate,
+    })
 }
 
 /// The resumable state of a training run (`state/state.json`).

@@ -30,6 +30,8 @@ use std::path::{Path, PathBuf};
 
 use aim_envs::{Env, Metrics, Step};
 
+pub use crate::gate::action_differs;
+
 /// The log of a running run.
 pub const LIVE_FILE: &str = "steps.csv";
 /// The log of a finished run.
@@ -231,15 +233,14 @@ impl StepLogWriter {
             if n == 0 || !line.ends_with('\n') {
                 break;
             }
+            if rows == 0 && line.trim_end() != header(act_dim) {
+                return Err(std::io::Error::new(std::io::ErrorKind::InvalidData, format!("`{}` has other columns than this run's", path.display())));
+            }
             keep += n as u64;
             rows += 1;
         }
         if rows != steps + 1 {
             return Err(std::io::Error::new(std::io::ErrorKind::InvalidData, format!("`{}` holds {} steps, the saved state {steps}", path.display(), rows.saturating_sub(1))));
-        }
-        let first = std::fs::read_to_string(&path)?.lines().next().unwrap_or("").to_string();
-        if first != header(act_dim) {
-            return Err(std::io::Error::new(std::io::ErrorKind::InvalidData, format!("`{}` has other columns than this run's", path.display())));
         }
         let file = std::fs::OpenOptions::new().write(true).open(&path)?;
         file.set_len(keep)?;
@@ -387,16 +388,6 @@ pub fn windowed_intervention_rate(rows: &[StepRecord], window: usize) -> Vec<(u6
         .collect()
 }
 
-/// Whether a_r and a_h differ: f(a_r, a_h) = 1 (discrete: another action; continuous:
-/// ||a_r - a_h||^2 > eps), as the simulated expert judges.
-pub fn differs(a_r: &[f32], a_h: &[f32], discrete: bool, eps: f64) -> bool {
-    if discrete {
-        a_r.first().map(|v| v.round()) != a_h.first().map(|v| v.round())
-    } else {
-        a_r.iter().zip(a_h).map(|(r, h)| ((r - h) as f64).powi(2)).sum::<f64>() > eps
-    }
-}
-
 /// A safety-critical state: MetaDrive's ||a_h||_2 > 0.5 (a sharp turn or a hard brake); on
 /// discrete actions every state counts.
 pub fn safety_critical(a_h: &[f32], discrete: bool) -> bool {
@@ -415,7 +406,7 @@ pub fn deviation_ratio(rows: &[StepRecord], window: usize, discrete: bool, eps: 
             if crit.is_empty() {
                 return None;
             }
-            let dev = crit.iter().filter(|r| differs(&r.a_r, &r.a_h, discrete, eps)).count();
+            let dev = crit.iter().filter(|r| action_differs(&r.a_r, &r.a_h, eps as f32, discrete)).count();
             let last = c.last().expect("non-empty");
             Some((last.step, last.expert_involved, dev as f64 / crit.len() as f64, crit.len()))
         })

@@ -430,7 +430,7 @@ fn uncertainty(src: &Source, env: &str) -> anyhow::Result<Option<Figure>> {
         };
         let (human, robot) = (RGBColor(31, 119, 180), RGBColor(214, 39, 40));
         let eps = run.config.expert_eps;
-        p.spans.extend(spans(&|r| steplog::differs(&r.a_r, &r.a_h, discrete, eps), human));
+        p.spans.extend(spans(&|r| steplog::action_differs(&r.a_r, &r.a_h, eps as f32, discrete), human));
         p.spans.extend(spans(&|r| r.actor == Actor::Expert, robot));
         p.span_labels = vec![("a human-gated expert would take over (f(a_r, a_h) = 1)".into(), human), (format!("{} asked: the expert acted", run.method), robot)];
         panels.push(p);

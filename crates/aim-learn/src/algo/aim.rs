@@ -268,7 +268,7 @@ impl Aim {
 
 /// The J_AIM labels of one B_h sample (Eq. 3): Q(s, a_h) -> -1, and Q(s, a_r) -> +1 where the
 /// agent's action differs from the expert's (the mask f(a_r, a_h)); each with weight `w`.
-fn aim_labels(row: usize, a_h: &[f32], a_r: &[f32], eps: f32, discrete: bool, w: f32) -> Vec<QLabel> {
+pub(crate) fn aim_labels(row: usize, a_h: &[f32], a_r: &[f32], eps: f32, discrete: bool, w: f32) -> Vec<QLabel> {
     let mut out = vec![QLabel { row, action: a_h.to_vec(), target: -1.0, weight: w }];
     if action_differs(a_r, a_h, eps, discrete) {
         out.push(QLabel { row, action: a_r.to_vec(), target: 1.0, weight: w });
