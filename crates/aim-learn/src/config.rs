@@ -30,6 +30,10 @@ use crate::error::TrainError;
 /// The largest learning rate accepted: Adam steps of that size already wreck a network.
 pub const MAX_LR: f64 = 1.0;
 
+/// The prefix of the `expert` of a run whose expert answers from outside: a person, a robot's
+/// operator, a Python callable ([`crate::session`]). No simulated expert is made for it.
+pub const EXTERNAL_EXPERT: &str = "external";
+
 /// Seeds of training episodes start here (times seed + 1); evaluation seeds lie below.
 pub const TRAIN_SEED_STRIDE: u64 = 1_000_000;
 
@@ -240,9 +244,40 @@ impl TrainConfig {
         let (spec, env_table, train_env, eval_env) = self.env.resolve()?;
         let probe = aim_envs::make_with(spec.id, &train_env)?;
         let spaces = Spaces::new(&probe.observation_space(), &probe.action_space())?;
-        let grid = spaces.grid_channels.is_some();
         let mut c = self.clone();
         c.env = env_table;
+        let expert = c.expert.get_or_insert_with(|| spec.default_expert().to_string()).clone();
+        // A built-in name, a shipped neural expert or an expert file that fits the environment.
+        if !expert.starts_with(EXTERNAL_EXPERT) {
+            if let Err(e) = crate::neural_expert::make_expert(&*probe, &expert, 0) {
+                return Err(bad("expert", e.to_string()));
+            }
+        }
+        c.finish(Some(spec), spaces, train_env, eval_env)
+    }
+
+    /// [`TrainConfig::resolve`] for an environment outside the registry (a Gymnasium env driven
+    /// from Python, a robot), with its spaces given. `env.id` only names it; no `[env]` option
+    /// applies. The expert is the caller's: `expert` defaults to [`EXTERNAL_EXPERT`].
+    pub fn resolve_external(&self, spaces: Spaces) -> Result<Resolved, TrainError> {
+        let EnvConfig { id, actions, frame_stack, split, eval_split, scenarios, scenario_seeds, traffic_density, with_others, ramp_fix } = &self.env;
+        if id.is_empty() {
+            return Err(bad("env.id", "name the environment"));
+        }
+        let set = [actions.is_some(), frame_stack.is_some(), split.is_some() || eval_split.is_some(), scenarios.is_some(), scenario_seeds.is_some(), traffic_density.is_some(), with_others.is_some(), ramp_fix.is_some()];
+        if set.iter().any(|&s| s) {
+            return Err(bad("env", format!("`{id}` is not a registered environment: its options are its own, none of the `[env]` table's apply")));
+        }
+        let mut c = self.clone();
+        c.expert.get_or_insert_with(|| EXTERNAL_EXPERT.to_string());
+        c.finish(None, spaces, aim_envs::MakeOptions::default(), aim_envs::MakeOptions::default())
+    }
+
+    /// The rest of resolving, given the environment: every default filled and checked.
+    fn finish(self, spec: Option<&'static EnvSpec>, spaces: Spaces, train_env: MakeOptions, eval_env: MakeOptions) -> Result<Resolved, TrainError> {
+        let grid = spaces.grid_channels.is_some();
+        let mut c = self;
+        let expert = c.expert.clone().expect("set by the caller");
         let batch_size = *c.batch_size.get_or_insert(if grid { 200 } else { 1024 });
         let grad_steps = *c.grad_steps.get_or_insert(if grid { 32 } else { 1 });
         // TOML integers are i64: larger counts cannot be written to config.toml.
@@ -253,7 +288,6 @@ impl TrainConfig {
             }
         }
         let max_total_steps = *c.max_total_steps.get_or_insert(c.budget.saturating_mul(5).min(big));
-        let expert = c.expert.get_or_insert_with(|| spec.default_expert().to_string()).clone();
         if c.budget == 0 {
             return Err(bad("budget", "must be at least 1 expert-involved step"));
         }
@@ -283,10 +317,6 @@ impl TrainConfig {
         }
         if c.policy_delay == 0 {
             return Err(bad("policy_delay", "must be at least 1 (1: train pi_r at every expert step)"));
-        }
-        // A built-in name, a shipped neural expert or an expert file that fits the environment.
-        if let Err(e) = crate::neural_expert::make_expert(&*probe, &expert, 0) {
-            return Err(bad("expert", e.to_string()));
         }
         let mut methods = MethodOptions {
             lr: c.lr as f32,
@@ -334,7 +364,8 @@ impl TrainConfig {
 #[derive(Debug, Clone)]
 pub struct Resolved {
     pub method: MethodKind,
-    pub spec: &'static EnvSpec,
+    /// The registered environment; None for an external one ([`TrainConfig::resolve_external`]).
+    pub spec: Option<&'static EnvSpec>,
     /// The agent's view of the environment's spaces.
     pub spaces: Spaces,
     /// Options of the training environment and of the evaluation one.
@@ -361,9 +392,9 @@ pub struct Resolved {
 }
 
 impl Resolved {
-    /// The environment id.
-    pub fn env_id(&self) -> &'static str {
-        self.spec.id
+    /// The environment id (an external environment's name).
+    pub fn env_id(&self) -> &str {
+        &self.config.env.id
     }
 
     /// The configuration with nothing left unset, as `config.toml` holds it.

@@ -136,6 +136,17 @@ impl RobotGate {
         }
     }
 
+    /// Whether the expert is involved in this step, known before its action is: every step of
+    /// the warm-up and of a takeover, else where `to_human()` holds. It is what
+    /// [`RobotGate::control`] will return as `expert_involved` for the same `to_human`, so a
+    /// caller can ask the expert for a_h only then (a person, [`crate::session`]).
+    pub fn asks(&self, to_human: impl FnOnce() -> bool) -> bool {
+        match self.phase {
+            Phase::WarmUp { .. } | Phase::RobotGated { takeover: true } => true,
+            Phase::RobotGated { takeover: false } => to_human(),
+        }
+    }
+
     /// Counts a step; `Some` when it ended a warm-up measured in steps (the gate is then open).
     pub fn after_step(&mut self) -> Option<WarmUpDone> {
         let Phase::WarmUp { trajectories, steps } = &mut self.phase else { return None };

@@ -25,23 +25,19 @@
 use std::path::Path;
 use std::time::Instant;
 
-use aim_envs::rng::{splitmix64, Pcg64};
 use aim_envs::{Env, Expert, Observation};
 
 use crate::agent::{encode_obs, Policy};
-use crate::algo::{Learner, Losses, Method};
 use crate::buffer::{Buffer, Transition};
 pub use crate::config::{Resolved, TrainConfig, TRAIN_SEED_STRIDE};
 pub use crate::error::TrainError;
 use crate::eval::{evaluate_with, EvalResult};
-use crate::gate::Accounting;
 pub use crate::metrics::{CheckpointFigures, MetricsRow, Summary};
-use crate::metrics::{quarters, write_metrics, LossMeans};
-use crate::state::{self, EpisodeProgress, RunState, Scalars};
+pub use crate::session::Session;
+use crate::state::{self, EpisodeProgress};
 use crate::steplog::{self, Actor, Event, StepLogWriter, StepRecord, Takeover};
 
-/// Written into a run directory whose training diverged (what happened, as JSON).
-pub const FAILED_FILE: &str = "failed.json";
+pub use crate::session::FAILED_FILE;
 
 /// What the loop reports as it goes.
 #[derive(Debug, Clone, Copy)]
@@ -52,67 +48,43 @@ pub struct Progress {
     pub last_eval: Option<EvalResult>,
 }
 
-/// Everything a run holds in memory; what `state/` saves.
+/// A run with the registry's environments and its simulated expert: a [`Session`] driven by
+/// the loop below.
 pub struct Run {
-    pub cfg: Resolved,
+    pub session: Session,
     env: Box<dyn Env>,
     eval_env: Box<dyn Env>,
     expert: Box<dyn Expert>,
-    pub learner: Learner,
-    pub method: Box<dyn Method>,
-    pub acc: Accounting,
-    pub rows: Vec<MetricsRow>,
-    /// Per step: bit 0 expert acted, bit 1 expert involved, bit 2 during warm-up.
-    pub control_log: Vec<u8>,
-    best: Option<CheckpointFigures>,
-    next_eval: u64,
-    losses: LossMeans,
-    window_start: (u64, u64),
-    wall_offset: f64,
     /// The actions of the current episode so far, and whether it had an evaluation (for a
     /// state saved mid-episode).
     episode_actions: Vec<Vec<f32>>,
     episode_evaluated: bool,
 }
 
+impl std::ops::Deref for Run {
+    type Target = Session;
+    fn deref(&self) -> &Session {
+        &self.session
+    }
+}
+
+impl std::ops::DerefMut for Run {
+    fn deref_mut(&mut self) -> &mut Session {
+        &mut self.session
+    }
+}
+
 impl Run {
     /// A fresh run from a configuration (resolved and validated here).
     pub fn new(cfg: &TrainConfig) -> Result<Self, TrainError> {
         let cfg = cfg.resolve()?;
+        if cfg.expert.starts_with(crate::config::EXTERNAL_EXPERT) {
+            return Err(TrainError::Config(format!("`expert`: `{}` answers from outside (a run driven from Python): `aim train` needs a simulated expert (`bfs`, `planner`, `ppo`, ...)", cfg.expert)));
+        }
         let env = aim_envs::make_with(cfg.env_id(), &cfg.train_env)?;
         let eval_env = aim_envs::make_with(cfg.env_id(), &cfg.eval_env)?;
-        let s = cfg.seed;
-        let expert = crate::neural_expert::make_expert(&*env, &cfg.expert, s)?;
-        let spaces = cfg.spaces.clone();
-        let learner = Learner {
-            policy: Policy::new(&spaces, cfg.methods.lr, splitmix64(s ^ 0x9011C7)),
-            human: Buffer::new(spaces.obs_dim, spaces.act_dim),
-            novice: Buffer::new(spaces.obs_dim, spaces.act_dim),
-            rng: Pcg64::from_seed(splitmix64(s ^ 0xBA7C4)),
-            batch_size: cfg.batch_size,
-            grad_steps: cfg.grad_steps,
-            schedule: crate::algo::PolicySchedule { every: cfg.policy_delay, trained_at: 0 },
-            spaces,
-        };
-        let method = cfg.method.build(&cfg.methods, &cfg.spaces, splitmix64(s ^ 0x9F0C5));
-        Ok(Self {
-            cfg,
-            env,
-            eval_env,
-            expert,
-            learner,
-            method,
-            acc: Accounting::default(),
-            rows: Vec::new(),
-            control_log: Vec::new(),
-            best: None,
-            next_eval: 0,
-            losses: LossMeans::default(),
-            window_start: (0, 0),
-            wall_offset: 0.0,
-            episode_actions: Vec::new(),
-            episode_evaluated: false,
-        })
+        let expert = crate::neural_expert::make_expert(&*env, &cfg.expert, cfg.seed)?;
+        Ok(Self { session: Session::new(cfg), env, eval_env, expert, episode_actions: Vec::new(), episode_evaluated: false })
     }
 
     /// Rebuilds the environment and the expert in the middle of the episode a state was saved
@@ -122,17 +94,13 @@ impl Run {
         let (mut obs, _) = self.env.reset(Some(seed));
         for a in &self.episode_actions {
             self.expert.act(&*self.env, &obs)?;
-            let step = self.env.step(&self.learner.spaces.to_action(a))?;
+            let step = self.env.step(&self.session.learner.spaces.to_action(a))?;
             if step.done() {
                 return Err(TrainError::Run("the saved episode ends before its last saved action: the state does not fit this environment".into()));
             }
             obs = step.obs;
         }
         Ok(obs)
-    }
-
-    fn done(&self) -> bool {
-        self.acc.expert_involved_steps >= self.cfg.budget || self.acc.total_steps >= self.cfg.max_total_steps
     }
 
     /// Runs (or continues) training to the end of the budget. `dir`: the run directory, where
@@ -142,9 +110,9 @@ impl Run {
         let start = Instant::now();
         let wall = |offset: f64| offset + start.elapsed().as_secs_f64();
         let mut log = self.open_step_log(dir)?;
-        while !self.done() {
+        while !self.session.done() {
             // One episode (or the rest of one, resumed from a state saved in its middle).
-            let seed = self.cfg.train_seed(self.acc.episodes);
+            let seed = self.session.next_episode_seed();
             let (mut obs, mut evaluated) = if self.episode_actions.is_empty() {
                 (self.env.reset(Some(seed)).0, false)
             } else {
@@ -152,34 +120,36 @@ impl Run {
             };
             let mut s = encode_obs(&obs);
             loop {
-                if self.acc.expert_involved_steps >= self.next_eval {
-                    self.evaluate(dir, wall(self.wall_offset))?;
+                if self.session.evaluation_due() {
+                    self.evaluate(dir, wall(self.session.wall_offset))?;
                     evaluated = true;
                 }
-                if self.done() {
+                if self.session.done() {
                     break;
                 }
-                let spaces = &self.learner.spaces;
-                let a_r = self.method.act(&s).unwrap_or_else(|| self.learner.policy.act(&s));
-                let a_h = spaces.from_action(&self.expert.act(&*self.env, &obs)?);
-                let warming = self.method.in_warm_up();
-                let control = self.method.gate(&self.learner, &s, &a_r, &a_h);
-                let logged = log.is_some().then(|| (self.method.step_values(&self.learner, &s, &a_r), steplog::pose(&*self.env)));
+                let a_r = self.session.propose(&s);
+                // The simulated expert is asked at every step (the per-step log and the
+                // analyses compare a_r with a_h everywhere); the gate reads it where it asks.
+                let a_h = self.session.learner.spaces.from_action(&self.expert.act(&*self.env, &obs)?);
+                let warming = self.session.method.in_warm_up();
+                let control = self.session.gate(&s, &a_r, &a_h);
+                let logged = log.is_some().then(|| (self.session.method.step_values(&self.session.learner, &s, &a_r), steplog::pose(&*self.env)));
                 let a = if control.expert_acts { &a_h } else { &a_r };
-                let step = self.env.step(&spaces.to_action(a))?;
+                let step = self.env.step(&self.session.learner.spaces.to_action(a))?;
                 self.episode_actions.push(a.clone());
                 let s_next = encode_obs(&step.obs);
                 let t = Transition { obs: s, action: a.clone(), next_obs: s_next.clone(), terminated: step.terminated, agent_action: a_r.clone() };
-                let takeover_start = self.acc.record(control);
+                // Control went back to the agent: the previous step of this episode was the
+                // expert's.
+                let back = self.episode_actions.len() > 1 && self.session.control_log.last().is_some_and(|c| c & 1 == 1) && !control.expert_acts;
+                let takeover_start = self.session.record(dir, &t, control, warming, step.info.success)?;
                 if let (Some(log), Some((v, pose))) = (&mut log, logged) {
-                    // Control went back to the agent: the previous step of this episode was the
-                    // expert's.
-                    let back = self.episode_actions.len() > 1 && self.control_log.last().is_some_and(|c| c & 1 == 1) && !control.expert_acts;
+                    let acc = &self.session.acc;
                     let r = StepRecord {
-                        step: self.acc.total_steps,
-                        expert_involved: self.acc.expert_involved_steps,
-                        expert_data: self.acc.expert_data,
-                        episode: self.acc.episodes,
+                        step: acc.total_steps,
+                        expert_involved: acc.expert_involved_steps,
+                        expert_data: acc.expert_data,
+                        episode: acc.episodes,
                         actor: if control.expert_acts { Actor::Expert } else { Actor::Agent },
                         involved: control.expert_involved,
                         warm_up: warming,
@@ -194,23 +164,13 @@ impl Run {
                         a_r: a_r.clone(),
                         a_h: a_h.clone(),
                     };
-                    log.push(&r).map_err(|e| self.log_error(dir, e))?;
+                    log.push(&r).map_err(|e| log_error(dir, e))?;
                 }
-                if control.expert_acts {
-                    self.learner.human.push_step(&t, takeover_start);
-                } else {
-                    self.learner.novice.push(&t);
-                }
-                self.method.observe_success(&self.learner, control, step.info.success);
-                self.control_log.push(control.expert_acts as u8 | (control.expert_involved as u8) << 1 | (warming as u8) << 2);
-                let l = self.method.after_step(&mut self.learner, control);
-                self.check_losses(dir, l)?;
-                self.losses.add(l);
                 let go_on = progress(&Progress {
-                    expert_involved_steps: self.acc.expert_involved_steps,
-                    budget: self.cfg.budget,
-                    total_steps: self.acc.total_steps,
-                    last_eval: self.rows.last().map(|r| EvalResult { episodes: self.cfg.eval_episodes, success_rate: r.success_rate, mean_return: r.mean_return, mean_length: r.mean_length, mean_cost: r.mean_cost, route_completion: r.route_completion, crash_rate: r.crash_rate }),
+                    expert_involved_steps: self.session.acc.expert_involved_steps,
+                    budget: self.session.cfg.budget,
+                    total_steps: self.session.acc.total_steps,
+                    last_eval: self.session.last_eval(),
                 });
                 if !go_on {
                     return Err(TrainError::Interrupted);
@@ -220,265 +180,81 @@ impl Run {
                 }
                 s = s_next;
                 obs = step.obs;
-                if self.cfg.save_every > 0 && self.acc.total_steps % self.cfg.save_every == 0 && !self.done() {
+                let save_every = self.session.cfg.save_every;
+                if save_every > 0 && self.session.acc.total_steps % save_every == 0 && !self.session.done() {
                     // On long episodes too, a kill loses at most `save_every` steps.
                     self.episode_evaluated = evaluated;
-                    self.check_weights(dir)?;
-                    self.flush_step_log(dir, &mut log)?;
-                    state::save(&self.state(wall(self.wall_offset))?, dir)?;
+                    self.save_state(dir, &mut log, wall(self.session.wall_offset))?;
                 }
             }
             self.episode_actions.clear();
-            self.acc.end_episode();
-            let l = self.method.after_episode(&mut self.learner);
-            self.check_losses(dir, l)?;
-            self.losses.add(l);
-            if evaluated && !self.done() {
-                self.check_weights(dir)?;
-                self.flush_step_log(dir, &mut log)?;
-                state::save(&self.state(wall(self.wall_offset))?, dir)?;
+            self.session.end_episode(dir)?;
+            if evaluated && !self.session.done() {
+                self.save_state(dir, &mut log, wall(self.session.wall_offset))?;
             }
         }
         // The final evaluation, unless one was just made at this very point.
-        if self.rows.last().map(|r| r.total_steps) != Some(self.acc.total_steps) {
-            self.evaluate(dir, wall(self.wall_offset))?;
+        if !self.session.evaluated_now() {
+            self.evaluate(dir, wall(self.session.wall_offset))?;
         }
-        let summary = self.summary(wall(self.wall_offset));
-        self.check_weights(dir)?;
-        self.flush_step_log(dir, &mut log)?;
-        state::save(&self.state(wall(self.wall_offset))?, dir)?;
+        let summary = self.session.summary(wall(self.session.wall_offset));
+        self.save_state(dir, &mut log, wall(self.session.wall_offset))?;
         state::write_atomic(&dir.join("summary.json"), serde_json::to_string_pretty(&summary).expect("json").as_bytes())?;
         if let Some(log) = log {
-            log.finish().map_err(|e| self.log_error(dir, e))?;
+            log.finish().map_err(|e| log_error(dir, e))?;
         }
         Ok(summary)
+    }
+
+    /// Checks the weights, flushes the step log, and saves the resumable state.
+    fn save_state(&self, dir: &Path, log: &mut Option<StepLogWriter>, wall_s: f64) -> Result<(), TrainError> {
+        self.session.check_weights(dir)?;
+        if let Some(l) = log {
+            l.flush().map_err(|e| log_error(dir, e))?;
+        }
+        let episode = (!self.episode_actions.is_empty()).then(|| EpisodeProgress { actions: self.episode_actions.clone(), evaluated: self.episode_evaluated });
+        state::save(&self.session.state(wall_s, episode)?, dir)
     }
 
     /// The per-step log, when the run keeps one: a fresh one at the start, else the one the
     /// run wrote so far, cut back to the saved state.
     fn open_step_log(&self, dir: &Path) -> Result<Option<StepLogWriter>, TrainError> {
-        if !self.cfg.log_steps {
+        if !self.session.cfg.log_steps {
             return Ok(None);
         }
-        let act_dim = self.learner.spaces.act_dim;
-        let steps = self.acc.total_steps;
+        let act_dim = self.session.learner.spaces.act_dim;
+        let steps = self.session.acc.total_steps;
         let w = if steps == 0 { StepLogWriter::create(dir, act_dim) } else { StepLogWriter::resume(dir, act_dim, steps) };
-        w.map(Some).map_err(|e| self.log_error(dir, e))
+        w.map(Some).map_err(|e| log_error(dir, e))
     }
 
-    fn flush_step_log(&self, dir: &Path, log: &mut Option<StepLogWriter>) -> Result<(), TrainError> {
-        match log {
-            Some(l) => l.flush().map_err(|e| self.log_error(dir, e)),
-            None => Ok(()),
-        }
-    }
-
-    fn log_error(&self, dir: &Path, error: std::io::Error) -> TrainError {
-        TrainError::Io { what: "cannot write the step log", path: dir.join(steplog::LIVE_FILE), error }
-    }
-
-    /// The health check after every update: a non-finite loss stops the run.
-    fn check_losses(&self, dir: &Path, l: Losses) -> Result<(), TrainError> {
-        let named = [("the policy loss (`policy_loss`)".to_string(), l.policy), (format!("`{}`", self.cfg.method.aux_loss_column().unwrap_or("proxy_q_loss")), l.proxy_q)];
-        match named.into_iter().find(|(_, v)| v.is_some_and(|x| !x.is_finite())) {
-            Some((what, Some(v))) => Err(self.diverged(dir, what, v as f64)),
-            _ => Ok(()),
-        }
-    }
-
-    /// The health check before anything is written: every network's weights are finite.
-    fn check_weights(&self, dir: &Path) -> Result<(), TrainError> {
-        let mut nets = vec![("policy".to_string(), self.learner.policy.snapshot()?)];
-        for (name, net) in self.method.nets() {
-            nets.push((name.to_string(), net.snapshot()?));
-        }
-        for (name, p) in self.method.policies() {
-            nets.push((name, p.snapshot()?));
-        }
-        for (name, snap) in nets {
-            if let Some(v) = snap.params.iter().find(|x| !x.is_finite()) {
-                return Err(self.diverged(dir, format!("a weight of network `{name}`"), *v as f64));
-            }
-        }
-        Ok(())
-    }
-
-    /// Records the divergence in `dir/failed.json` (so a sweep does not average or retry the
-    /// run) and builds the error.
-    fn diverged(&self, dir: &Path, what: String, value: f64) -> TrainError {
-        let hint = format!("; lower `lr` (now {}) or check the configuration", self.cfg.methods.lr);
-        let err = TrainError::Diverged { what, value, step: self.acc.total_steps, expert_involved: self.acc.expert_involved_steps, hint };
-        let record = serde_json::json!({ "reason": "diverged", "message": err.to_string(), "total_steps": self.acc.total_steps });
-        let _ = state::write_atomic(&dir.join(FAILED_FILE), serde_json::to_string_pretty(&record).expect("json").as_bytes());
-        err
-    }
-
-    /// Evaluates the agent alone, appends a metrics row, and saves the best and last checkpoints.
+    /// Evaluates the agent alone on the held-out seeds and records the figures.
     fn evaluate(&mut self, dir: &Path, wall_s: f64) -> Result<(), TrainError> {
-        self.check_weights(dir)?;
-        let (method, policy) = (&self.method, &self.learner.policy);
-        let mut act = |s: &[f32]| method.act(s).unwrap_or_else(|| policy.act(s));
-        let r = evaluate_with(&mut *self.eval_env, &mut act, &self.learner.spaces, self.cfg.eval_episodes, self.cfg.eval_seed_start)?;
-        let (policy_loss, aux_loss) = self.losses.take();
-        let mut method_columns: Vec<(String, Option<f64>)> = Vec::new();
-        if let Some(name) = self.cfg.method.aux_loss_column() {
-            method_columns.push((name.to_string(), aux_loss));
-        }
-        method_columns.extend(self.method.gate_values().into_iter().map(|(k, v)| (k.to_string(), v)));
-        let (t0, e0) = self.window_start;
-        let dt = self.acc.total_steps - t0;
-        let row = MetricsRow {
-            expert_involved_steps: self.acc.expert_involved_steps,
-            expert_data: self.acc.expert_data,
-            total_steps: self.acc.total_steps,
-            episodes: self.acc.episodes,
-            intervention_rate: self.acc.intervention_rate(),
-            window_intervention_rate: if dt == 0 { 0.0 } else { (self.acc.expert_data - e0) as f64 / dt as f64 },
-            success_rate: r.success_rate,
-            mean_return: r.mean_return,
-            mean_length: r.mean_length,
-            route_completion: r.route_completion,
-            mean_cost: r.mean_cost,
-            crash_rate: r.crash_rate,
-            policy_loss,
-            method: method_columns,
-            wall_s,
+        self.session.check_weights(dir)?;
+        let r = {
+            let cfg = &self.session.cfg;
+            let act = self.session.actor();
+            evaluate_with(&mut *self.eval_env, &mut |s| act(s), &cfg.spaces, cfg.eval_episodes, cfg.eval_seed_start)?
         };
-        self.window_start = (self.acc.total_steps, self.acc.expert_data);
-        let figures = CheckpointFigures {
-            success_rate: r.success_rate,
-            mean_return: r.mean_return,
-            mean_length: r.mean_length,
-            route_completion: r.route_completion,
-            mean_cost: r.mean_cost,
-            expert_involved_steps: self.acc.expert_involved_steps,
-        };
-        let better = match self.best {
-            None => true,
-            Some(b) => (r.success_rate, r.mean_return) > (b.success_rate, b.mean_return),
-        };
-        self.save_checkpoint(&dir.join("last.safetensors"))?;
-        if better {
-            self.best = Some(figures);
-            self.save_checkpoint(&dir.join("best.safetensors"))?;
-        }
-        self.rows.push(row);
-        write_metrics(dir, &self.rows)?;
-        self.next_eval = (self.acc.expert_involved_steps / self.cfg.eval_every + 1) * self.cfg.eval_every;
-        Ok(())
-    }
-
-    /// Saves what the method acts with ([`Method::save_checkpoint`]; pi_r by default), atomically.
-    fn save_checkpoint(&self, path: &Path) -> Result<(), TrainError> {
-        state::write_atomic_with(path, |tmp| self.method.save_checkpoint(&self.learner.policy, tmp))
-    }
-
-    fn summary(&self, wall_s: f64) -> Summary {
-        let last = self.rows.last().expect("evaluated at the end");
-        Summary {
-            method: self.cfg.method.name().to_string(),
-            env: self.cfg.env_id().to_string(),
-            seed: self.cfg.seed,
-            expert_involved_steps: self.acc.expert_involved_steps,
-            expert_data: self.acc.expert_data,
-            total_steps: self.acc.total_steps,
-            intervention_rate: self.acc.intervention_rate(),
-            takeovers: self.acc.takeovers,
-            episodes: self.acc.episodes,
-            best: self.best.unwrap_or_default(),
-            last: CheckpointFigures {
-                success_rate: last.success_rate,
-                mean_return: last.mean_return,
-                mean_length: last.mean_length,
-                route_completion: last.route_completion,
-                mean_cost: last.mean_cost,
-                expert_involved_steps: last.expert_involved_steps,
-            },
-            intervention_rate_quarters: quarters(&self.control_log),
-            wall_s,
-        }
-    }
-
-    /// Names of every network in the resumable state: pi_r, then the method's.
-    fn net_names(&self) -> Vec<String> {
-        let mut names = vec!["policy".to_string()];
-        names.extend(self.method.nets().into_iter().map(|(n, _)| n.to_string()));
-        names.extend(self.method.policies().into_iter().map(|(n, _)| n));
-        names
-    }
-
-    /// The resumable state, as a plain value.
-    fn state(&self, wall_s: f64) -> Result<RunState, TrainError> {
-        let mut nets = vec![("policy".to_string(), self.learner.policy.snapshot()?)];
-        for (name, net) in self.method.nets() {
-            nets.push((name.to_string(), net.snapshot()?));
-        }
-        for (name, p) in self.method.policies() {
-            nets.push((name, p.snapshot()?));
-        }
-        Ok(RunState {
-            nets,
-            human: self.learner.human.clone(),
-            novice: self.learner.novice.clone(),
-            control_log: self.control_log.clone(),
-            scalars: Scalars {
-                acc: self.acc,
-                rows: self.rows.clone(),
-                best: self.best,
-                next_eval: self.next_eval,
-                losses: self.losses,
-                window_start: self.window_start,
-                wall_s,
-                rng: self.learner.rng.state().into(),
-                method: self.method.save_state(),
-                episode: (!self.episode_actions.is_empty()).then(|| EpisodeProgress { actions: self.episode_actions.clone(), evaluated: self.episode_evaluated }),
-                policy_trained_at: self.learner.schedule.trained_at,
-            },
-            config_toml: self.cfg.config().to_toml(),
-        })
+        self.session.record_evaluation(dir, r, wall_s)
     }
 
     /// Continues from the state saved in `dir`, if any.
     fn restore(&mut self, dir: &Path) -> Result<(), TrainError> {
-        let spaces = &self.learner.spaces;
-        let Some(st) = state::load(dir, &self.net_names(), spaces.obs_dim, spaces.act_dim)? else { return Ok(()) };
-        let bad = |why: String| TrainError::Run(format!("`{}` holds a run state that does not fit its config: {why}", dir.display()));
-        let mut nets = st.nets.into_iter();
-        let (_, policy) = nets.next().expect("pi_r is the first network");
-        self.learner.policy.restore(&policy).map_err(|e| bad(format!("policy: {e}")))?;
-        for (name, q) in self.method.nets_mut() {
-            let (_, snap) = nets.next().expect("one snapshot per name");
-            q.restore(&snap).map_err(|e| bad(format!("{name}: {e}")))?;
-        }
-        for (name, p) in self.method.policies_mut() {
-            let (_, snap) = nets.next().expect("one snapshot per name");
-            p.restore(&snap).map_err(|e| bad(format!("{name}: {e}")))?;
-        }
-        self.learner.human = st.human;
-        self.learner.novice = st.novice;
-        self.control_log = st.control_log;
-        let sc = st.scalars;
-        self.acc = sc.acc;
-        self.rows = sc.rows;
-        self.best = sc.best;
-        self.next_eval = sc.next_eval;
-        self.losses = sc.losses;
-        self.window_start = sc.window_start;
-        self.wall_offset = sc.wall_s;
-        self.learner.rng = Pcg64::from_state(sc.rng.to_state().map_err(bad)?);
-        self.learner.schedule.trained_at = sc.policy_trained_at;
-        self.method.load_state(&sc.method)?;
-        if let Some(e) = sc.episode {
+        if let Some(e) = self.session.restore(dir)? {
             (self.episode_actions, self.episode_evaluated) = (e.actions, e.evaluated);
         }
         Ok(())
     }
 }
 
-/// Starts a new run in `dir`, which must not exist or be empty.
-pub fn start(cfg: TrainConfig, dir: &Path, progress: &mut dyn FnMut(&Progress) -> bool) -> Result<Summary, TrainError> {
-    // Everything is checked before anything is written.
-    let mut run = Run::new(&cfg)?;
+fn log_error(dir: &Path, error: std::io::Error) -> TrainError {
+    TrainError::Io { what: "cannot write the step log", path: dir.join(steplog::LIVE_FILE), error }
+}
+
+/// Makes `dir` a new run's directory: it must not exist or be empty; locks it and writes the
+/// resolved `config.toml`. On failure the directory is left as it was.
+pub(crate) fn claim_new_dir(dir: &Path, cfg: &Resolved) -> Result<state::DirLock, TrainError> {
     let created = !dir.exists();
     if !created {
         let entries = std::fs::read_dir(dir).map_err(|source| TrainError::Io { what: "cannot read run directory", path: dir.into(), error: source })?;
@@ -492,7 +268,6 @@ pub fn start(cfg: TrainConfig, dir: &Path, progress: &mut dyn FnMut(&Progress) -
         }
     }
     std::fs::create_dir_all(dir).map_err(|source| TrainError::Io { what: "cannot create run directory", path: dir.into(), error: source })?;
-    // On failure the directory is left as it was, so the same command can be run again.
     // (A lock file left by a failed lock counts as empty: a rerun goes ahead.)
     let undo = |e: TrainError| {
         if created {
@@ -501,10 +276,18 @@ pub fn start(cfg: TrainConfig, dir: &Path, progress: &mut dyn FnMut(&Progress) -
         e
     };
     let lock = state::DirLock::acquire(dir, "run").map_err(undo)?;
-    if let Err(e) = state::write_atomic(&dir.join("config.toml"), run.cfg.config().to_toml().as_bytes()) {
+    if let Err(e) = state::write_atomic(&dir.join("config.toml"), cfg.config().to_toml().as_bytes()) {
         drop(lock);
         return Err(undo(e));
     }
+    Ok(lock)
+}
+
+/// Starts a new run in `dir`, which must not exist or be empty.
+pub fn start(cfg: TrainConfig, dir: &Path, progress: &mut dyn FnMut(&Progress) -> bool) -> Result<Summary, TrainError> {
+    // Everything is checked before anything is written.
+    let mut run = Run::new(&cfg)?;
+    let lock = claim_new_dir(dir, &run.session.cfg)?;
     let out = run.train(dir, progress);
     drop(lock);
     out
@@ -549,7 +332,8 @@ pub fn saved_buffers(cfg: &TrainConfig, dir: &Path) -> Result<(Resolved, Buffer,
         return Err(TrainError::Run(format!("`{}` holds no saved state (state/): the run has not saved its data yet", dir.display())));
     }
     run.restore(dir)?;
-    Ok((run.cfg, run.learner.human, run.learner.novice, run.control_log))
+    let s = run.session;
+    Ok((s.cfg, s.learner.human, s.learner.novice, s.control_log))
 }
 
 /// Evaluates the weights at `path` (a run's `best.safetensors` or `last.safetensors`) with the
@@ -759,7 +543,7 @@ mod tests {
         let cfg = load_config(dir).unwrap();
         let mut run = Run::new(&cfg).unwrap();
         run.restore(dir).unwrap();
-        run.rows
+        run.session.rows
     }
 
     #[test]

@@ -305,6 +305,10 @@ impl Method for Aim {
         self.gate.control(a_r, a_h, discrete, || proxy_q.q(s, a_r)[0] as f64 > beta, || !action_differs(a_r, a_h, eps, discrete))
     }
 
+    fn asks(&self, _: &Learner, s: &[f32], a_r: &[f32]) -> bool {
+        self.gate.asks(|| self.proxy_q.q(s, a_r)[0] as f64 > self.beta)
+    }
+
     fn after_step(&mut self, l: &mut Learner, control: Control) -> Losses {
         if self.gate.in_warm_up() {
             // With `warmup_bc_steps` (the authors') pi_r trains once, when the warm-up ends.

@@ -137,6 +137,11 @@ impl Method for EnsembleDagger {
         Control { expert_involved: c.expert_involved || tau.is_some(), ..c }
     }
 
+    fn asks(&self, _: &Learner, s: &[f32], _a_r: &[f32]) -> bool {
+        // With the discrepancy rule the expert watches every step.
+        self.cfg.tau.is_some() || self.gate.asks(|| self.ensemble.variance(s)[0] as f64 > self.chi())
+    }
+
     fn after_step(&mut self, l: &mut Learner, control: Control) -> Losses {
         // After each expert step (B_h grew), every member: grad_steps BC steps on its bootstrap
         // of B_h (Eq. 9), as AIM trains pi_r in Alg. 2.

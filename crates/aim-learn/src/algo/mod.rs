@@ -306,6 +306,14 @@ pub trait Method: Send {
     /// [`crate::gate::RobotGate`], which knows whether a takeover goes on).
     fn gate(&mut self, learner: &Learner, s: &[f32], a_r: &[f32], a_h: &[f32]) -> Control;
 
+    /// Whether the expert must give a_h at encoded state `s` with proposal `a_r`: exactly the
+    /// `expert_involved` that [`Method::gate`] then returns (where it is false, the gate does not
+    /// read a_h). Human-gated methods watch every step; robot-gated ones ask in their warm-up,
+    /// during a takeover, and where their switch-to-human test holds.
+    fn asks(&self, _learner: &Learner, _s: &[f32], _a_r: &[f32]) -> bool {
+        true
+    }
+
     /// Called after the step was stored in B_h (expert acted) or B_r (agent acted).
     fn after_step(&mut self, learner: &mut Learner, control: Control) -> Losses;
 

@@ -346,6 +346,11 @@ impl Method for ThriftyDagger {
         c
     }
 
+    fn asks(&self, _: &Learner, s: &[f32], a_r: &[f32]) -> bool {
+        let risk = self.cfg.risk;
+        self.gate.asks(|| self.ensemble.variance(s)[0] as f64 > self.th.beta_h || (risk && (self.safety(s, a_r)[0] as f64) < self.th.eps_h))
+    }
+
     /// r = 1 on the step that succeeds: the last row of the buffer it was stored in.
     fn observe_success(&mut self, l: &Learner, control: Control, success: bool) {
         if success {
