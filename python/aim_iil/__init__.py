@@ -25,7 +25,7 @@ from gymnasium import spaces
 
 from . import _native
 
-__all__ = ["AimEnv", "AimVectorEnv", "Expert", "ids", "make", "make_vec"]
+__all__ = ["AimEnv", "AimVectorEnv", "Expert", "Learner", "MiniGridBFS", "PaperActions", "evaluate", "ids", "make", "make_vec", "train"]
 
 
 def ids() -> list[str]:
@@ -172,3 +172,5 @@ def _register() -> None:
 
 
 _register()
+
+from .learner import Learner, MiniGridBFS, PaperActions, evaluate, success_of, train  # noqa: E402

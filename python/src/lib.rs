@@ -373,6 +373,272 @@ impl VecEnv {
     }
 }
 
+
+/// A `TrainConfig` from the JSON the Python side builds of its keyword arguments.
+fn config_from_json(json: &str) -> PyResult<aim_learn::train::TrainConfig> {
+    serde_json::from_str(json).map_err(|e| {
+        // The position is in JSON the caller never wrote.
+        let msg = e.to_string();
+        let msg = msg.rsplit_once(" at line ").map_or(msg.as_str(), |(m, _)| m);
+        PyValueError::new_err(format!("invalid configuration: {msg}"))
+    })
+}
+
+fn train_err(e: aim_learn::train::TrainError) -> PyErr {
+    use aim_learn::train::TrainError as E;
+    match e {
+        E::Config(_) | E::Env(_) | E::Spaces(_) | E::Expert(_) | E::ExpertFile(_) => PyValueError::new_err(e.to_string()),
+        other => PyRuntimeError::new_err(other.to_string()),
+    }
+}
+
+/// The agent's spaces of an external environment from Python: `(obs_dim, grid_channels or None,
+/// n_actions or None, act_dim)`.
+type SpacesTuple = (usize, Option<usize>, Option<usize>, usize);
+
+fn spaces_from(t: SpacesTuple) -> PyResult<aim_learn::agent::Spaces> {
+    let (obs_dim, grid_channels, n_actions, act_dim) = t;
+    if grid_channels.is_some() != n_actions.is_some() {
+        return Err(PyValueError::new_err("unsupported spaces: grid observations need discrete actions, vector observations continuous ones"));
+    }
+    if obs_dim == 0 || act_dim == 0 || grid_channels.is_some_and(|c| c == 0 || obs_dim != 49 * c) || n_actions.is_some_and(|n| n < 2 || act_dim != 1) {
+        return Err(PyValueError::new_err(format!("unsupported spaces {t:?}: a 7x7xC image with Discrete(n >= 2), or a vector with a box of actions")));
+    }
+    Ok(aim_learn::agent::Spaces { obs_dim, grid_channels, n_actions, act_dim })
+}
+
+/// An observation for the learner: a 7x7xC integer image (grid spaces) or a float vector.
+fn learner_obs(spaces: &aim_learn::agent::Spaces, obs: &Bound<'_, PyAny>) -> PyResult<Observation> {
+    match spaces.grid_channels {
+        Some(c) => {
+            let want = [aim_learn::nets::GRID, aim_learn::nets::GRID, c];
+            let arr: PyReadonlyArrayDyn<'_, u8> = obs.extract().map_err(|_| PyTypeError::new_err(format!("observation: expected a uint8 image array of shape {want:?}")))?;
+            if arr.shape() != want {
+                return Err(PyValueError::new_err(format!("observation of shape {:?}: expected {want:?}", arr.shape())));
+            }
+            let image: Vec<u8> = arr.as_array().iter().copied().collect();
+            Ok(Observation::Grid(aim_envs::GridObservation { image, width: want[0], height: want[1], channels: c, direction: 0 }))
+        }
+        None => {
+            let v: Vec<f32> = if let Ok(a) = obs.extract::<PyReadonlyArrayDyn<'_, f32>>() {
+                a.as_array().iter().copied().collect()
+            } else if let Ok(a) = obs.extract::<PyReadonlyArrayDyn<'_, f64>>() {
+                a.as_array().iter().map(|&x| x as f32).collect()
+            } else {
+                return Err(PyTypeError::new_err(format!("observation: expected a float32 or float64 array of {} values", spaces.obs_dim)));
+            };
+            if v.len() != spaces.obs_dim {
+                return Err(PyValueError::new_err(format!("observation with {} values: expected {}", v.len(), spaces.obs_dim)));
+            }
+            Ok(Observation::Vector(v))
+        }
+    }
+}
+
+/// An action of the learner from Python (an expert's answer): an integer, or floats.
+fn learner_action(spaces: &aim_learn::agent::Spaces, a: &Bound<'_, PyAny>) -> PyResult<Vec<f32>> {
+    let space = match spaces.n_actions {
+        Some(n) => Space::Discrete { n },
+        None => Space::Box { shape: vec![spaces.act_dim], low: -1.0, high: 1.0, dtype: aim_envs::Dtype::F32 },
+    };
+    Ok(spaces.from_action(&action_from_py(&space, a)?))
+}
+
+fn action_to_py<'py>(py: Python<'py>, spaces: &aim_learn::agent::Spaces, a: &[f32]) -> PyResult<Bound<'py, PyAny>> {
+    if spaces.discrete() {
+        Ok((a[0] as i64).into_pyobject(py)?.into_any())
+    } else {
+        Ok(PyArray1::from_slice(py, a).into_any())
+    }
+}
+
+/// One training run driven step by step from Python (`aim_learn::session::Interactive`): the
+/// same run directory, metrics, checkpoints and state as `aim train`.
+#[pyclass(module = "aim_iil._native")]
+struct Learner {
+    inner: Mutex<aim_learn::session::Interactive>,
+    spaces: aim_learn::agent::Spaces,
+}
+
+impl Learner {
+    fn run(&mut self) -> &mut aim_learn::session::Interactive {
+        self.inner.get_mut().expect("not poisoned")
+    }
+    fn wrap(inner: aim_learn::session::Interactive) -> Self {
+        let spaces = inner.session().learner.spaces.clone();
+        Self { inner: Mutex::new(inner), spaces }
+    }
+}
+
+#[pymethods]
+impl Learner {
+    /// A new run: `config_json` a `TrainConfig` as JSON (method, env.id, ...), `out` its
+    /// directory; `spaces` for an environment outside the registry.
+    #[staticmethod]
+    #[pyo3(signature = (config_json, out, spaces=None))]
+    fn start(py: Python<'_>, config_json: &str, out: &str, spaces: Option<SpacesTuple>) -> PyResult<Self> {
+        let cfg = config_from_json(config_json)?;
+        let external = spaces.map(spaces_from).transpose()?;
+        let out = std::path::PathBuf::from(out);
+        py.allow_threads(|| aim_learn::session::Interactive::start(&cfg, external, &out)).map(Self::wrap).map_err(train_err)
+    }
+
+    /// Continues the run in `out` from its last saved state.
+    #[staticmethod]
+    #[pyo3(signature = (out, spaces=None))]
+    fn resume(py: Python<'_>, out: &str, spaces: Option<SpacesTuple>) -> PyResult<Self> {
+        let external = spaces.map(spaces_from).transpose()?;
+        let out = std::path::PathBuf::from(out);
+        py.allow_threads(|| aim_learn::session::Interactive::resume(&out, external)).map(Self::wrap).map_err(train_err)
+    }
+
+    /// The resolved configuration (`config.toml`).
+    #[getter]
+    fn config_toml(&mut self) -> String {
+        self.run().session().cfg.config().to_toml()
+    }
+    /// (obs_dim, grid_channels, n_actions, act_dim).
+    #[getter]
+    fn spaces(&self) -> SpacesTuple {
+        (self.spaces.obs_dim, self.spaces.grid_channels, self.spaces.n_actions, self.spaces.act_dim)
+    }
+    #[getter]
+    fn registered(&mut self) -> bool {
+        self.run().session().cfg.spec.is_some()
+    }
+    /// The counters: expert_involved_steps, expert_data, total_steps, episodes, takeovers, budget,
+    /// max_total_steps, eval_episodes, eval_seed_start.
+    fn counters<'py>(&mut self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let s = self.run().session();
+        let d = PyDict::new(py);
+        d.set_item("expert_involved_steps", s.acc.expert_involved_steps)?;
+        d.set_item("expert_data", s.acc.expert_data)?;
+        d.set_item("total_steps", s.acc.total_steps)?;
+        d.set_item("episodes", s.acc.episodes)?;
+        d.set_item("takeovers", s.acc.takeovers)?;
+        d.set_item("budget", s.cfg.budget)?;
+        d.set_item("max_total_steps", s.cfg.max_total_steps)?;
+        d.set_item("eval_episodes", s.cfg.eval_episodes)?;
+        d.set_item("eval_seed_start", s.cfg.eval_seed_start)?;
+        d.set_item("in_warm_up", s.method.in_warm_up())?;
+        Ok(d)
+    }
+    /// The gate's thresholds now (`aim.beta`, ...), as in metrics.csv.
+    fn gate_values(&mut self) -> Vec<(String, Option<f64>)> {
+        self.run().session().method.gate_values().into_iter().map(|(k, v)| (k.to_string(), v)).collect()
+    }
+    fn done(&mut self) -> bool {
+        self.run().done()
+    }
+    fn next_episode_seed(&mut self) -> u64 {
+        self.run().next_episode_seed()
+    }
+    fn evaluation_due(&mut self) -> bool {
+        self.run().evaluation_due()
+    }
+    fn begin_episode(&mut self, obs: &Bound<'_, PyAny>) -> PyResult<()> {
+        let o = learner_obs(&self.spaces, obs)?;
+        self.run().begin_episode(&o).map_err(train_err)
+    }
+    /// The agent's greedy action on `obs` (what evaluations act with).
+    fn predict<'py>(&mut self, py: Python<'py>, obs: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyAny>> {
+        let o = learner_obs(&self.spaces, obs)?;
+        let run = self.inner.get_mut().expect("not poisoned");
+        let a = py.allow_threads(move || run.predict(&o)).map_err(train_err)?;
+        action_to_py(py, &self.spaces, &a)
+    }
+    /// (a_r, asks) at the current state.
+    fn propose<'py>(&mut self, py: Python<'py>) -> PyResult<(Bound<'py, PyAny>, bool)> {
+        let run = self.inner.get_mut().expect("not poisoned");
+        let p = py.allow_threads(|| run.propose()).map_err(train_err)?;
+        Ok((action_to_py(py, &self.spaces, &p.a_r)?, p.asks))
+    }
+    /// The gate with the expert's answer (None where the agent did not ask); the action to
+    /// execute.
+    #[pyo3(signature = (a_h=None))]
+    fn act<'py>(&mut self, py: Python<'py>, a_h: Option<&Bound<'py, PyAny>>) -> PyResult<Bound<'py, PyAny>> {
+        let a_h = a_h.filter(|a| !a.is_none()).map(|a| learner_action(&self.spaces, a)).transpose()?;
+        let run = self.inner.get_mut().expect("not poisoned");
+        let a = py.allow_threads(|| run.act(a_h.as_deref())).map_err(train_err)?;
+        action_to_py(py, &self.spaces, &a)
+    }
+    /// What the environment returned for the executed action; trains (the GIL released).
+    fn observe(&mut self, py: Python<'_>, obs: &Bound<'_, PyAny>, terminated: bool, truncated: bool, success: bool) -> PyResult<()> {
+        let o = learner_obs(&self.spaces, obs)?;
+        let run = self.inner.get_mut().expect("not poisoned");
+        py.allow_threads(|| run.observe(&o, terminated, truncated, success)).map_err(train_err)
+    }
+    /// Records an evaluation made now: a dict with success_rate, mean_return, mean_length,
+    /// mean_cost and optionally route_completion and crash_rate, and episodes.
+    fn record_evaluation(&mut self, py: Python<'_>, figures: &Bound<'_, PyDict>) -> PyResult<()> {
+        let get = |k: &str| -> PyResult<Option<f64>> {
+            match figures.get_item(k)? {
+                None => Ok(None),
+                Some(v) if v.is_none() => Ok(None),
+                Some(v) => v.extract::<f64>().map(Some).map_err(|_| PyTypeError::new_err(format!("evaluation figure `{k}`: expected a number, got {v}"))),
+            }
+        };
+        let need = |k: &str| -> PyResult<f64> { get(k)?.ok_or_else(|| PyKeyError::new_err(format!("evaluation figures lack `{k}`"))) };
+        let r = aim_learn::eval::EvalResult {
+            episodes: need("episodes")? as u64,
+            success_rate: need("success_rate")?,
+            mean_return: need("mean_return")?,
+            mean_length: need("mean_length")?,
+            mean_cost: get("mean_cost")?.unwrap_or(0.0),
+            route_completion: get("route_completion")?,
+            crash_rate: get("crash_rate")?,
+        };
+        for (k, v) in [("success_rate", Some(r.success_rate)), ("mean_return", Some(r.mean_return)), ("mean_length", Some(r.mean_length)), ("mean_cost", Some(r.mean_cost)), ("route_completion", r.route_completion), ("crash_rate", r.crash_rate)] {
+            if v.is_some_and(|x| !x.is_finite()) {
+                return Err(PyValueError::new_err(format!("evaluation figure `{k}` is not finite")));
+            }
+        }
+        let run = self.inner.get_mut().expect("not poisoned");
+        py.allow_threads(|| run.record_evaluation(r)).map_err(train_err)
+    }
+    /// Ends the run; the summary as JSON (`summary.json`).
+    fn finish(&mut self, py: Python<'_>) -> PyResult<String> {
+        let run = self.inner.get_mut().expect("not poisoned");
+        let s = py.allow_threads(|| run.finish()).map_err(train_err)?;
+        Ok(serde_json::to_string(&s).expect("summary serialises"))
+    }
+}
+
+/// `aim train` from Python: trains `config_json` natively (the registry's environment and
+/// simulated expert) into `out`; the summary as JSON. The GIL is released.
+#[pyfunction]
+fn train(py: Python<'_>, config_json: &str, out: &str) -> PyResult<String> {
+    let cfg = config_from_json(config_json)?;
+    let out = std::path::PathBuf::from(out);
+    let s = py.allow_threads(|| aim_learn::train::start(cfg, &out, &mut |_| true)).map_err(train_err)?;
+    Ok(serde_json::to_string(&s).expect("summary serialises"))
+}
+
+/// The BFS expert on a MiniGrid state given from outside (the `minigrid` package's
+/// `grid.encode()`, `agent_pos`, `agent_dir`): the first action of a shortest plan, as
+/// MiniGrid's action index, or None when the goal cannot be reached.
+#[pyfunction]
+fn minigrid_bfs(grid: PyReadonlyArrayDyn<'_, u8>, agent_pos: (i32, i32), agent_dir: u8) -> PyResult<Option<usize>> {
+    use aim_envs::minigrid::{BfsExpert, Cell, Grid, Layout, MiniGrid, MiniGridConfig};
+    let shape = grid.shape().to_vec();
+    if shape.len() != 3 || shape[2] != 3 {
+        return Err(PyValueError::new_err(format!("grid of shape {shape:?}: expected (width, height, 3), as grid.encode() returns")));
+    }
+    let (w, h) = (shape[0], shape[1]);
+    let a = grid.as_array();
+    let mut g = Grid::new(w, h);
+    for x in 0..w {
+        for y in 0..h {
+            let code = [a[[x, y, 0]], a[[x, y, 1]], a[[x, y, 2]]];
+            let cell = Cell::decode(code).ok_or_else(|| PyValueError::new_err(format!("grid cell ({x}, {y}) = {code:?} is not a MiniGrid object")))?;
+            g.set(x, y, cell);
+        }
+    }
+    let mut env = MiniGrid::new("external", MiniGridConfig::FourRooms).map_err(env_err)?;
+    env.load_layout(Layout { grid: g, agent_pos, agent_dir, max_steps: 1 }).map_err(env_err)?;
+    Ok(BfsExpert::new().act(&env).map(|a| a as usize))
+}
+
 /// Every registered environment id.
 #[pyfunction]
 fn ids() -> Vec<&'static str> {
@@ -384,6 +650,9 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<Env>()?;
     m.add_class::<VecEnv>()?;
     m.add_class::<Expert>()?;
+    m.add_class::<Learner>()?;
     m.add_function(wrap_pyfunction!(ids, m)?)?;
+    m.add_function(wrap_pyfunction!(train, m)?)?;
+    m.add_function(wrap_pyfunction!(minigrid_bfs, m)?)?;
     Ok(())
 }

@@ -631,14 +631,20 @@ impl Interactive {
     }
 }
 
-/// Resolves `cfg` for the registry's environment, or for an external one with `spaces`.
+/// Resolves `cfg` for the registry's environment (whose spaces `external`, if given, must
+/// be), or for an external one with the spaces `external` gives.
 fn resolve_for(cfg: &TrainConfig, external: Option<crate::agent::Spaces>) -> Result<Resolved, TrainError> {
     if cfg.log_steps {
         return Err(TrainError::Config("`log_steps`: the per-step log is written by `aim train` only (it records the simulated expert's a_h at every step)".into()));
     }
+    if aim_envs::registry::spec(&cfg.env.id).is_err() {
+        let spaces = external.ok_or_else(|| TrainError::Config(format!("`env.id`: `{}` is not a registered environment: give its observation and action spaces", cfg.env.id)))?;
+        return cfg.resolve_external(spaces);
+    }
+    let r = cfg.resolve()?;
     match external {
-        None => cfg.resolve(),
-        Some(spaces) => cfg.resolve_external(spaces),
+        Some(s) if s != r.spaces => Err(TrainError::Config(format!("the environment's spaces ({s:?}) are not those of the registered `{}` ({:?})", cfg.env.id, r.spaces))),
+        _ => Ok(r),
     }
 }
 
