@@ -108,7 +108,15 @@ class Expert:
     `neural-paper`, `neural-sampled`) or an expert file trained with `aim expert train`."""
 
     def __init__(self, env, name: str, seed: int = 0):
-        self._expert = _native.Expert(_unwrap(env), name, seed)
+        self._env = _unwrap(env)
+        self._expert = _native.Expert(self._env, name, seed)
+
+    def __call__(self, obs):
+        """The expert's action on an observation alone (neural experts and expert files, e.g. on
+        the real MetaDrive's 259 values); `bfs`, `planner` and `ppo` read the env's state: `act`."""
+        if isinstance(obs, dict):
+            obs = obs["image"]
+        return self._expert.act_obs(self._env, obs)
 
     @property
     def name(self) -> str:

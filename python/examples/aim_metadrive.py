@@ -34,7 +34,8 @@ class Scenarios(gym.Wrapper):
     def reset(self, *, seed=None, options=None):
         if seed is not None:
             seed = self.start + (seed - self.start) % self.count
-        return self.env.reset(seed=seed, options=options)
+        # MetaDrive 0.4.3's reset takes no `options`.
+        return self.env.reset(seed=seed)
 
 
 def make_simulator():
@@ -42,7 +43,8 @@ def make_simulator():
     allowed every seed from 100 to 1049; a scenario depends on its seed only."""
     from metadrive.envs.safe_metadrive_env import SafeMetaDriveEnv
 
-    return SafeMetaDriveEnv(dict(use_render=False, num_scenarios=950, start_seed=100, traffic_density=0.05, log_level=50))
+    # horizon 1500: aim's MetaDrive-Safe-v0 (upstream 0.4.3 leaves episodes unbounded).
+    return SafeMetaDriveEnv(dict(use_render=False, num_scenarios=950, start_seed=100, traffic_density=0.05, horizon=1500, log_level=50))
 
 
 def main():

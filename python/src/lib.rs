@@ -224,6 +224,42 @@ impl Expert {
         self.inner.lock().expect("not poisoned").name().to_string()
     }
 
+    /// The expert's action on an observation alone (neural experts and expert files; the
+    /// built-in ones read the environment's full state: `act`). `env` gives the spaces.
+    fn act_obs<'py>(&mut self, py: Python<'py>, env: &Env, obs: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyAny>> {
+        let expert = self.inner.get_mut().expect("not poisoned");
+        if aim_envs::expert::EXPERT_NAMES.contains(&expert.name()) {
+            return Err(PyValueError::new_err(format!("`{}` reads the environment's full state, not an observation: use act(env)", expert.name())));
+        }
+        let inner = env.env();
+        let o = match inner.observation_space() {
+            Space::Box { shape, .. } if shape.len() == 1 => {
+                let v: Vec<f32> = if let Ok(a) = obs.extract::<PyReadonlyArrayDyn<'_, f32>>() {
+                    a.as_array().iter().copied().collect()
+                } else {
+                    let a: PyReadonlyArrayDyn<'_, f64> = obs.extract().map_err(|_| PyTypeError::new_err(format!("observation: expected a float array of {} values", shape[0])))?;
+                    a.as_array().iter().map(|&x| x as f32).collect()
+                };
+                if v.len() != shape[0] {
+                    return Err(PyValueError::new_err(format!("observation with {} values: expected {}", v.len(), shape[0])));
+                }
+                Observation::Vector(v)
+            }
+            Space::Box { shape, .. } => {
+                let arr: PyReadonlyArrayDyn<'_, u8> = obs.extract().map_err(|_| PyTypeError::new_err(format!("observation: expected a uint8 image of shape {shape:?}")))?;
+                if arr.shape() != shape.as_slice() {
+                    return Err(PyValueError::new_err(format!("observation of shape {:?}: expected {shape:?}", arr.shape())));
+                }
+                Observation::Grid(aim_envs::GridObservation { image: arr.as_array().iter().copied().collect(), width: shape[0], height: shape[1], channels: shape[2], direction: 0 })
+            }
+            other => return Err(PyValueError::new_err(format!("observation space {other} is not supported"))),
+        };
+        match expert.act(&**inner, &o).map_err(|e| PyValueError::new_err(e.to_string()))? {
+            Action::Discrete(i) => Ok((i as i64).into_pyobject(py)?.into_any()),
+            Action::Continuous(v) => Ok(PyArray1::from_slice(py, &v).into_any()),
+        }
+    }
+
     /// The expert's action in `env`'s current state (an int, or a float32 array).
     fn act<'py>(&mut self, py: Python<'py>, env: &Env) -> PyResult<Bound<'py, PyAny>> {
         let obs = env.last_obs.as_ref().ok_or_else(|| PyRuntimeError::new_err("the environment has not been reset"))?;

@@ -167,3 +167,17 @@ def test_bad_input_raises_clear_python_errors(tmp_path):
         aim_iil.Learner("aim", str(tmp_path / "z"), env_id=ENV, env=gym.make(ENV))
     with pytest.raises(ValueError, match="unsupported spaces"):
         aim_iil.Learner("aim", str(tmp_path / "w"), env_id="thing", observation_space=spaces.Discrete(3), action_space=spaces.Discrete(2))
+
+
+def test_neural_experts_act_on_observations_alone():
+    env = aim_iil.make("MetaDrive-Safe-v0")
+    obs, _ = env.reset(seed=100)
+    neural = aim_iil.Expert(env, "neural")
+    a = neural(obs)
+    assert a.shape == (2,) and np.all(np.abs(a) <= 1.0)
+    # The same answer from the observation alone as from the env's state.
+    assert np.array_equal(a, neural.act(env))
+    with pytest.raises(ValueError, match="full state"):
+        aim_iil.Expert(env, "planner")(obs)
+    with pytest.raises(ValueError, match="expected 259"):
+        neural(np.zeros(5, dtype=np.float32))
