@@ -11,6 +11,7 @@ use clap::{Parser, Subcommand};
 mod commands;
 mod output;
 mod report;
+mod serve;
 
 /// Robot-gated interactive imitation learning: AIM, its baselines, native environments.
 #[derive(Debug, Parser)]
@@ -46,6 +47,8 @@ enum Command {
     /// Speed benchmarks.
     #[command(subcommand)]
     Bench(commands::bench::Command),
+    /// Supervise a training run from a browser: the person at the page is the expert.
+    Serve(commands::serve::Args),
 }
 
 fn run() -> anyhow::Result<ExitCode> {
@@ -61,6 +64,7 @@ fn run() -> anyhow::Result<ExitCode> {
         Command::Render(args) => commands::render::run(args),
         Command::Report(args) => commands::report::run(args),
         Command::Bench(cmd) => commands::bench::run(cmd),
+        Command::Serve(args) => commands::serve::run(args),
     }
 }
 

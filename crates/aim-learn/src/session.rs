@@ -504,6 +504,15 @@ impl Interactive {
         Ok(Proposal { a_r, asks })
     }
 
+    /// The gate's values at the current proposal (AIM's Q^I(s, a_r) and beta, an ensemble's
+    /// uncertainty), for a live display; None before [`Interactive::propose`].
+    pub fn step_values(&self) -> Option<crate::algo::StepValues> {
+        match &self.phase {
+            StepPhase::Proposed { s, a_r, .. } => Some(self.session.method.step_values(&self.session.learner, s, a_r)),
+            _ => None,
+        }
+    }
+
     /// The gate, with the expert's a_h where the agent asked (else None, or a_h anyway: a
     /// watching simulated expert's answer is not used then). Returns the action to execute.
     pub fn act(&mut self, a_h: Option<&[f32]>) -> Result<Vec<f32>, TrainError> {

@@ -9,6 +9,7 @@ pub mod preset;
 pub mod minigrid;
 pub mod render;
 pub mod report;
+pub mod serve;
 pub mod sweep;
 pub mod train;
 

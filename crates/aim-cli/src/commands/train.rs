@@ -16,90 +16,90 @@ use indicatif::{ProgressBar, ProgressStyle};
 pub struct TrainArgs {
     /// Environment id (see `aim envs`).
     #[arg(long)]
-    env: Option<String>,
+    pub(crate) env: Option<String>,
     /// The method.
     #[arg(long, value_enum)]
-    method: Option<MethodKind>,
+    pub(crate) method: Option<MethodKind>,
     /// Seed of the run.
     #[arg(long, allow_negative_numbers = true)]
-    seed: Option<u64>,
+    pub(crate) seed: Option<u64>,
     /// Expert-involved steps the run may use.
     #[arg(long, allow_negative_numbers = true)]
-    budget: Option<u64>,
+    pub(crate) budget: Option<u64>,
     /// Run directory (must not exist or be empty).
     #[arg(long, conflicts_with = "resume")]
-    out: Option<PathBuf>,
+    pub(crate) out: Option<PathBuf>,
     /// A TOML configuration (keys of `config.toml` in a run directory).
     #[arg(long, conflicts_with = "resume")]
-    config: Option<PathBuf>,
+    pub(crate) config: Option<PathBuf>,
     /// A named base configuration under --config and the flags: paper (the defaults) or authors
     /// (the AIM authors' MetaDrive schedule, configs/presets/authors.toml).
     #[arg(long, value_enum, conflicts_with = "resume")]
-    preset: Option<super::preset::Preset>,
+    pub(crate) preset: Option<super::preset::Preset>,
     /// Continue the run in this directory from its last saved state.
     #[arg(long)]
-    resume: Option<PathBuf>,
+    pub(crate) resume: Option<PathBuf>,
     /// AIM without the TD loss (the authors' code).
     #[arg(long)]
-    no_td: bool,
+    pub(crate) no_td: bool,
     /// AIM: warm up for this many expert-involved steps instead of trajectories.
     #[arg(long)]
-    warmup_steps: Option<u64>,
+    pub(crate) warmup_steps: Option<u64>,
     /// AIM: trajectories of human-gated warm-up.
     #[arg(long)]
-    warmup_trajectories: Option<u64>,
+    pub(crate) warmup_trajectories: Option<u64>,
     /// AIM: delta, beta is the (1 - delta) quantile.
     #[arg(long)]
-    delta: Option<f64>,
+    pub(crate) delta: Option<f64>,
     /// AIM: recompute eps after every takeover.
     #[arg(long)]
-    recompute_eps: bool,
+    pub(crate) recompute_eps: bool,
     /// Gradient steps per iteration.
     #[arg(long)]
-    grad_steps: Option<usize>,
+    pub(crate) grad_steps: Option<usize>,
     /// Minibatch size.
     #[arg(long)]
-    batch_size: Option<usize>,
+    pub(crate) batch_size: Option<usize>,
     /// Evaluate every this many expert-involved steps.
     #[arg(long)]
-    eval_every: Option<u64>,
+    pub(crate) eval_every: Option<u64>,
     /// Episodes of each evaluation.
     #[arg(long)]
-    eval_episodes: Option<u64>,
+    pub(crate) eval_episodes: Option<u64>,
     /// MiniGrid action set: paper (the default) or full.
     #[arg(long)]
-    actions: Option<ActionSet>,
+    pub(crate) actions: Option<ActionSet>,
     /// Stack this many observations.
     #[arg(long)]
-    frame_stack: Option<usize>,
+    pub(crate) frame_stack: Option<usize>,
     /// End the run after this many environment steps (default 5 x budget).
     #[arg(long)]
-    max_total_steps: Option<u64>,
+    pub(crate) max_total_steps: Option<u64>,
     /// AIM: bootstrap of J_TD for discrete actions: max (Eq. 4) or agent (Q at mu_r(s')).
     #[arg(long, value_enum)]
-    td_bootstrap: Option<TdBootstrap>,
+    pub(crate) td_bootstrap: Option<TdBootstrap>,
     /// The simulated human: bfs (MiniGrid); planner, ppo or ppo-sampled (MetaDrive).
     #[arg(long)]
-    expert: Option<String>,
+    pub(crate) expert: Option<String>,
     /// MetaDrive: the training scenarios, train (default) or test.
     #[arg(long)]
-    split: Option<Split>,
+    pub(crate) split: Option<Split>,
     /// MetaDrive: the evaluation scenarios, test (default) or train.
     #[arg(long)]
-    eval_split: Option<Split>,
+    pub(crate) eval_split: Option<Split>,
     /// MetaDrive: build the out-ramp along its road (upstream lays it across; see the README).
     #[arg(long)]
-    ramp_fix: bool,
+    pub(crate) ramp_fix: bool,
     /// Write the per-step log `steps.csv.gz` (who acted, a_r, a_h, Q^I, beta, reward, cost,
     /// pose), which most figures of `aim report` need.
     #[arg(long)]
-    log_steps: bool,
+    pub(crate) log_steps: bool,
     /// Threads of the network kernels (default: all cores).
     #[arg(long)]
-    threads: Option<usize>,
+    pub(crate) threads: Option<usize>,
     /// Print the summary as one JSON object.
     #[arg(long)]
-    json: bool,
+    pub(crate) json: bool,
 }
 
 /// A configuration from TOML text (from `origin`, for messages), the method and the env id
@@ -123,7 +123,7 @@ pub fn config_from_toml(text: &str, origin: &std::path::Path, env: Option<&str>,
     toml::Value::Table(table).try_into::<TrainConfig>().with_context(|| format!("config `{}`", origin.display()))
 }
 
-fn config_from(args: &TrainArgs) -> anyhow::Result<TrainConfig> {
+pub(crate) fn config_from(args: &TrainArgs) -> anyhow::Result<TrainConfig> {
     let preset = match (args.preset, &args.env) {
         (Some(p), Some(env)) => Some(super::preset::text(p, env)?),
         (Some(_), None) => anyhow::bail!("--preset needs --env"),
@@ -211,7 +211,7 @@ fn config_from(args: &TrainArgs) -> anyhow::Result<TrainConfig> {
 }
 
 /// The flags given that would change a run (all but --threads and --json), for `--resume`.
-fn run_changing_flags(a: &TrainArgs) -> Vec<&'static str> {
+pub(crate) fn run_changing_flags(a: &TrainArgs) -> Vec<&'static str> {
     let set = [
         ("--env", a.env.is_some()),
         ("--method", a.method.is_some()),
