@@ -364,6 +364,17 @@ impl Browser {
 
 const KEYS: [&str; 4] = ["ArrowLeft", "ArrowRight", "ArrowUp", " "];
 
+/// Keeps a screenshot in `AIM_SCREENSHOT_DIR`, where set (the README's pictures).
+fn keep_screenshot(name: &str, w: u32, h: u32, rgb: &[u8]) {
+    let Ok(dir) = std::env::var("AIM_SCREENSHOT_DIR") else { return };
+    let mut bytes = Vec::new();
+    let mut e = png::Encoder::new(&mut bytes, w, h);
+    e.set_color(png::ColorType::Rgb);
+    e.set_compression(png::Compression::Best);
+    e.write_header().unwrap().write_image_data(rgb).unwrap();
+    std::fs::write(Path::new(&dir).join(name), bytes).unwrap();
+}
+
 #[test]
 fn a_person_in_a_real_browser_answers_help_requests_with_keys_and_control_goes_back() {
     let d = tempfile::tempdir().unwrap();
@@ -391,14 +402,7 @@ fn a_person_in_a_real_browser_answers_help_requests_with_keys_and_control_goes_b
     let has = |c: [u8; 3]| rgb.chunks(3).filter(|p| p[0] == c[0] && p[1] == c[1] && p[2] == c[2]).count();
     assert!(has([0, 255, 0]) > 100, "the goal is drawn");
     assert!(has([100, 100, 100]) > 1000, "the walls are drawn");
-    std::fs::write(out.join("screenshot.png"), {
-        let mut bytes = Vec::new();
-        let mut e = png::Encoder::new(&mut bytes, w, h);
-        e.set_color(png::ColorType::Rgb);
-        e.write_header().unwrap().write_image_data(&rgb).unwrap();
-        bytes
-    })
-    .unwrap();
+    keep_screenshot("serve-minigrid.png", w, h, &rgb);
     // Then robot-gated: answer requests with the agent's own proposal, which hands control back;
     // the agent then drives steps on its own.
     let t = Instant::now();
@@ -434,7 +438,13 @@ fn a_scripted_metadrive_session_in_a_real_browser_measures_latency_at_10_hz() {
     let out = d.path().join("run");
     let mut s = Served::start(&["--config", p.to_str().unwrap(), "--out", out.to_str().unwrap()]);
     let Some(mut b) = browser(&s.url()) else { return };
-    b.wait_for("document.body.dataset.request === '1'", Duration::from_secs(30));
+    b.wait_for("document.body.dataset.request === '1' && document.body.dataset.drawn !== undefined", Duration::from_secs(30));
+    // The page during a help request: the road drawn, the red cue around it.
+    let (w, h, rgb) = b.screenshot();
+    let colours: std::collections::HashSet<&[u8]> = rgb.chunks(3).collect();
+    assert!(colours.len() > 50, "a drawn scene, {} colours", colours.len());
+    assert!(b.eval("document.getElementById('stage').classList.contains('request')") == json!(true));
+    keep_screenshot("serve-metadrive.png", w, h, &rgb);
     // Hold throttle, steer a little, release: the controls are read at every 10 Hz step.
     let t = Instant::now();
     let mut k = 0;
@@ -459,4 +469,68 @@ fn a_scripted_metadrive_session_in_a_real_browser_measures_latency_at_10_hz() {
     let human = st["human_actions"].as_array().unwrap();
     assert!(human.iter().any(|a| a[1] == json!(1.0)), "{st}");
     assert!(s.wait(Duration::from_secs(60)).success() || out.join("summary.json").exists());
+}
+
+
+#[test]
+fn a_person_watching_a_human_gated_method_takes_over_by_pressing() {
+    let d = tempfile::tempdir().unwrap();
+    let out = d.path().join("run");
+    let mut s = Served::start(&["--env", "MiniGrid-MultiRoom-N2-S4-v0", "--method", "hg-dagger", "--budget", "12", "--eval-every", "1000", "--eval-episodes", "1", "--batch-size", "4", "--grad-steps", "1", "--rate", "40", "--out", out.to_str().unwrap(), "--shadow", "bfs"]);
+    let mut ws = ws_connect(&s.ws_url(&s.token));
+    // Without a key the agent drives: the person watches (asked, no request), B_h stays empty.
+    for _ in 0..3 {
+        let m = recv_until(&mut ws, |m| m["type"] == "frame" && m["a_r"].is_array());
+        assert_eq!((m["asks"].as_bool(), m["request"].as_bool(), m["watching"].as_bool()), (Some(true), Some(false), Some(true)), "{m}");
+    }
+    assert_eq!(s.status()["human_buffer_len"], 0);
+    // A key other than the agent's proposal takes that step over.
+    let m = recv_until(&mut ws, |m| m["type"] == "frame" && m["a_r"].is_array());
+    let a = (m["a_r"][0].as_f64().unwrap() as u64 + 1) % 4;
+    send(&mut ws, json!({"type": "action", "seq": 1, "action": a, "t": 0}));
+    let t = Instant::now();
+    while s.status()["human_buffer_len"] == 0 {
+        assert!(t.elapsed() < Duration::from_secs(10), "the takeover was stored");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    assert_eq!(s.status()["human_actions"][0][0].as_f64(), Some(a as f64));
+    while let Ok(m) = ws.read() {
+        if m.to_text().is_ok_and(|t| t.contains("\"state\":\"done\"")) {
+            break;
+        }
+    }
+    assert!(s.wait(Duration::from_secs(30)).success());
+    // The simulated expert beside the person: its answers logged, one row per step.
+    let shadow = std::fs::read_to_string(out.join("shadow.csv")).unwrap();
+    assert_eq!(shadow.lines().next(), Some("step,asked,person,shadow,agent"));
+    assert_eq!(shadow.lines().count(), 13, "{shadow}");
+}
+
+#[test]
+fn a_stopped_serve_resumes_from_its_last_saved_state() {
+    let d = tempfile::tempdir().unwrap();
+    let cfg = config(d.path(), 3, 400);
+    let out = d.path().join("run");
+    let mut s = Served::start(&["--config", cfg.to_str().unwrap(), "--out", out.to_str().unwrap(), "--rate", "100"]);
+    let mut ws = ws_connect(&s.ws_url(&s.token));
+    // Answer (with the agent's proposal) until the first episode has ended: its state is saved.
+    let mut seq = 0;
+    while !out.join("state/state.safetensors").exists() {
+        let m = recv(&mut ws);
+        if m["type"] == "frame" && m["request"] == true {
+            seq += 1;
+            send(&mut ws, json!({"type": "action", "seq": seq, "action": m["a_r"][0], "t": 0}));
+        }
+    }
+    std::thread::sleep(Duration::from_millis(200));
+    let saved = s.status()["panel"]["episodes"].clone();
+    // Ctrl-C: the server stops, says how to continue.
+    unsafe { libc::kill(s.child.id() as i32, libc::SIGINT) };
+    assert_eq!(s.wait(Duration::from_secs(20)).code(), Some(130));
+    drop(ws);
+    let s2 = Served::start(&["--resume", out.to_str().unwrap()]);
+    let st = s2.status();
+    assert!(st["panel"]["episodes"].as_u64().unwrap() >= 1 && st["panel"]["total_steps"].as_u64().unwrap() > 0, "resumed, not restarted: {st} (episodes at stop {saved})");
+    let e = Command::new(env!("CARGO_BIN_EXE_aim")).args(["serve", "--resume", out.to_str().unwrap(), "--budget", "5"]).output().unwrap();
+    assert!(!e.status.success() && String::from_utf8_lossy(&e.stderr).contains("--budget would change it"), "{e:?}");
 }

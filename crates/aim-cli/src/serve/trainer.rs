@@ -440,6 +440,7 @@ impl Trainer {
             "budget_left": s.cfg.budget.saturating_sub(s.acc.expert_involved_steps),
             "expert_data": s.acc.expert_data,
             "total_steps": s.acc.total_steps,
+            "episodes": s.acc.episodes,
             "intervention_rate": s.acc.intervention_rate(),
             "takeovers": s.acc.takeovers,
             "warm_up": s.method.in_warm_up(),
