@@ -155,6 +155,11 @@ def test_bad_input_raises_clear_python_errors(tmp_path):
     l3 = aim_iil.Learner("bc", str(tmp_path / "r3"), env_id=ENV, env=env3, config=TINY, budget=120)
     with pytest.raises(ValueError, match="expert returned None"):
         l3.learn(env3, lambda obs: None, real_env())
+    for i, (wrong, error, why) in enumerate([(np.array([1, 2]), ValueError, "expected one integer"), ([1, 2], TypeError, "expected an integer"), (1.5, TypeError, "expected an integer")]):
+        e = real_env()
+        l = aim_iil.Learner("bc", str(tmp_path / f"shape{i}"), env_id=ENV, env=e, config=TINY, budget=120)
+        with pytest.raises(error, match=why):
+            l.learn(e, lambda obs: wrong, real_env())
     # Unknown methods, keys and a directory in use.
     with pytest.raises(ValueError, match="unknown variant `dagger`, expected one of `aim`"):
         aim_iil.Learner("dagger", str(tmp_path / "x"), env_id=ENV, env=env)
