@@ -25,7 +25,7 @@ from gymnasium import spaces
 
 from . import _native
 
-__all__ = ["AimEnv", "AimVectorEnv", "Expert", "Learner", "MiniGridBFS", "PaperActions", "evaluate", "ids", "make", "make_vec", "train"]
+__all__ = ["AimEnv", "AimVectorEnv", "Expert", "Learner", "MiniGridBFS", "PaperActions", "Policy", "evaluate", "ids", "make", "make_vec", "train"]
 
 
 def ids() -> list[str]:
@@ -181,4 +181,4 @@ def _register() -> None:
 
 _register()
 
-from .learner import Learner, MiniGridBFS, PaperActions, evaluate, success_of, train  # noqa: E402
+from .learner import Learner, MiniGridBFS, PaperActions, Policy, evaluate, success_of, train  # noqa: E402

@@ -36,7 +36,7 @@ from gymnasium import spaces
 
 from . import _native
 
-__all__ = ["Learner", "MiniGridBFS", "PaperActions", "evaluate", "success_of", "train"]
+__all__ = ["Learner", "MiniGridBFS", "PaperActions", "Policy", "evaluate", "success_of", "train"]
 
 
 def _config(method: str, env_id: str, seed: int, budget: Optional[int], config: Optional[dict], expert: Optional[str] = None) -> str:
@@ -251,7 +251,20 @@ class Learner:
                 return {}
 
 
-def evaluate(learner: Learner, env: gym.Env, episodes: int = 50, seed_start: int = 0, *, success: Callable[[float, bool, dict], bool] = success_of) -> dict:
+class Policy:
+    """A run's checkpoint (`best` or `last`), from `aim train`, `aim sweep` or a `Learner`, loaded
+    to act: `Policy(run_dir).predict(obs)`. An external environment's spaces must be given
+    (`env=`, or `observation_space` and `action_space`). `aim_iil.evaluate` takes it too."""
+
+    def __init__(self, run_dir: str, checkpoint: str = "best", *, env: Optional[gym.Env] = None, observation_space=None, action_space=None):
+        gym_spaces = Learner._gym_spaces(env, observation_space, action_space)
+        self._p = _native.Policy(str(run_dir), checkpoint, _spaces_of(*gym_spaces) if gym_spaces else None)
+
+    def predict(self, obs):
+        return self._p.predict(_obs(obs))
+
+
+def evaluate(learner: "Learner | Policy", env: gym.Env, episodes: int = 50, seed_start: int = 0, *, success: Callable[[float, bool, dict], bool] = success_of) -> dict:
     """The agent alone, greedily, on episodes seeded `seed_start..` (the native evaluation):
     success rate, mean return, length and cost, and on driving environments the route
     completion and crash rate."""

@@ -640,6 +640,40 @@ impl Learner {
     }
 }
 
+/// A run's checkpoint loaded to act (`best.safetensors` or `last.safetensors`): what the method
+/// acts with, pi_r or its ensemble, in the format `aim train` and the learner write.
+#[pyclass(module = "aim_iil._native")]
+struct Policy {
+    /// In a mutex only to be `Sync` as PyO3 asks.
+    actor: Mutex<aim_learn::train::CheckpointPolicy>,
+    spaces: aim_learn::agent::Spaces,
+}
+
+#[pymethods]
+impl Policy {
+    /// `Policy(run_dir, checkpoint="best", spaces=None)`; `spaces` for an external environment.
+    #[new]
+    #[pyo3(signature = (run_dir, checkpoint="best", spaces=None))]
+    fn new(run_dir: &str, checkpoint: &str, spaces: Option<SpacesTuple>) -> PyResult<Self> {
+        if !matches!(checkpoint, "best" | "last") {
+            return Err(PyValueError::new_err(format!("checkpoint `{checkpoint}`: expected `best` or `last`")));
+        }
+        let dir = std::path::Path::new(run_dir);
+        let cfg = aim_learn::train::load_config(dir).map_err(train_err)?;
+        let cfg = aim_learn::session::resolve_for(&aim_learn::train::TrainConfig { log_steps: false, ..cfg }, spaces.map(spaces_from).transpose()?).map_err(train_err)?;
+        let path = dir.join(format!("{checkpoint}.safetensors"));
+        let actor = aim_learn::train::CheckpointPolicy::load(&cfg, &path).map_err(train_err)?;
+        Ok(Self { actor: Mutex::new(actor), spaces: cfg.spaces })
+    }
+
+    /// The greedy action on `obs`.
+    fn predict<'py>(&mut self, py: Python<'py>, obs: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyAny>> {
+        let o = learner_obs(&self.spaces, obs)?;
+        let a = self.actor.get_mut().expect("not poisoned").act(&aim_learn::agent::encode_obs(&o));
+        action_to_py(py, &self.spaces, &a)
+    }
+}
+
 /// `aim train` from Python: trains `config_json` natively (the registry's environment and
 /// simulated expert) into `out`; the summary as JSON. The GIL is released.
 #[pyfunction]
@@ -687,6 +721,7 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<VecEnv>()?;
     m.add_class::<Expert>()?;
     m.add_class::<Learner>()?;
+    m.add_class::<Policy>()?;
     m.add_function(wrap_pyfunction!(ids, m)?)?;
     m.add_function(wrap_pyfunction!(train, m)?)?;
     m.add_function(wrap_pyfunction!(minigrid_bfs, m)?)?;

@@ -57,6 +57,14 @@ def test_every_method_through_python_on_the_real_minigrid_is_the_native_run(meth
     assert cut(tmp_path / "py/metrics.csv") == cut(tmp_path / "native/metrics.csv")
     assert (tmp_path / "py/last.safetensors").read_bytes() == (tmp_path / "native/last.safetensors").read_bytes()
     assert 'expert = "external:python"' in (tmp_path / "py/config.toml").read_text()
+    # Either run's checkpoint, loaded back, acts the same and evaluates to the run's last figures.
+    if method == "aim":
+        for run in ("py", "native"):
+            policy = aim_iil.Policy(str(tmp_path / run), "last")
+            again = aim_iil.evaluate(policy, real_env(), TINY["eval_episodes"])
+            assert again["success_rate"] == native["last"]["success_rate"] and math.isclose(again["mean_return"], native["last"]["mean_return"])
+        with pytest.raises(ValueError, match="`best` or `last`"):
+            aim_iil.Policy(str(tmp_path / "py"), "middle")
 
 
 def test_aim_through_python_on_the_real_minigrid_reaches_the_native_success(tmp_path):

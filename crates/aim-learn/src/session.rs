@@ -642,7 +642,7 @@ impl Interactive {
 
 /// Resolves `cfg` for the registry's environment (whose spaces `external`, if given, must
 /// be), or for an external one with the spaces `external` gives.
-fn resolve_for(cfg: &TrainConfig, external: Option<crate::agent::Spaces>) -> Result<Resolved, TrainError> {
+pub fn resolve_for(cfg: &TrainConfig, external: Option<crate::agent::Spaces>) -> Result<Resolved, TrainError> {
     if cfg.log_steps {
         return Err(TrainError::Config("`log_steps`: the per-step log is written by `aim train` only (it records the simulated expert's a_h at every step)".into()));
     }

@@ -346,13 +346,31 @@ pub fn evaluate_checkpoint(cfg: &TrainConfig, path: &Path, episodes: u64, seed_s
         return Err(TrainError::Config(format!("evaluation seeds {first} + {episodes} episodes overflow a 64-bit seed")));
     }
     let mut env = aim_envs::make_with(cfg.env_id(), &cfg.eval_env)?;
-    let mut policy = Policy::new(&cfg.spaces, cfg.methods.lr, 0);
-    // What the method acts with (pi_r, or an ensemble).
-    let mut method = cfg.method.build(&cfg.methods, &cfg.spaces, 0);
-    method.load_checkpoint(&mut policy, path)?;
-    let mut act = |s: &[f32]| method.act(s).unwrap_or_else(|| policy.act(s));
-    let r = evaluate_with(&mut *env, &mut act, &cfg.spaces, episodes, first)?;
+    let actor = CheckpointPolicy::load(&cfg, path)?;
+    let r = evaluate_with(&mut *env, &mut |s| actor.act(s), &cfg.spaces, episodes, first)?;
     Ok((r, cfg))
+}
+
+/// What a run's checkpoint acts with (pi_r, or the method's ensemble), loaded for acting alone.
+pub struct CheckpointPolicy {
+    method: Box<dyn crate::algo::Method>,
+    policy: Policy,
+}
+
+impl CheckpointPolicy {
+    /// Loads `path` (a run's `best.safetensors` or `last.safetensors`) for the run's resolved
+    /// configuration.
+    pub fn load(cfg: &Resolved, path: &Path) -> Result<Self, TrainError> {
+        let mut policy = Policy::new(&cfg.spaces, cfg.methods.lr, 0);
+        let mut method = cfg.method.build(&cfg.methods, &cfg.spaces, 0);
+        method.load_checkpoint(&mut policy, path)?;
+        Ok(Self { method, policy })
+    }
+
+    /// The greedy action at encoded state `s`.
+    pub fn act(&self, s: &[f32]) -> Vec<f32> {
+        self.method.act(s).unwrap_or_else(|| self.policy.act(s))
+    }
 }
 
 /// Checks shared by the methods' tests.
