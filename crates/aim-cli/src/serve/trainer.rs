@@ -303,12 +303,22 @@ impl Trainer {
             };
             let starts_request = involvement == Some(Involvement::Request) && (!in_request || resumed);
             in_request = involvement == Some(Involvement::Request);
+            if starts_request && !resumed {
+                // Keys pressed before the person could see this request (its frame is published just
+                // below) are not its answer.
+                while let Ok(i) = self.inputs.try_recv() {
+                    self.take(i);
+                }
+                self.pressed.clear();
+            }
             // The frame of this state, with the time its step was applied (the previous one).
             self.publish_frame(&p.a_r, involvement, last_applied.take());
             // The person's answer: the key or controls used, and a_h.
             let used: Option<Pressed> = match involvement {
                 None => {
                     self.pace(next_step);
+                    // Not asked: keys pressed meanwhile answer nothing.
+                    self.pressed.clear();
                     None
                 }
                 Some(Involvement::Request) if self.discrete() => {
