@@ -534,3 +534,22 @@ fn a_stopped_serve_resumes_from_its_last_saved_state() {
     let e = Command::new(env!("CARGO_BIN_EXE_aim")).args(["serve", "--resume", out.to_str().unwrap(), "--budget", "5"]).output().unwrap();
     assert!(!e.status.success() && String::from_utf8_lossy(&e.stderr).contains("--budget would change it"), "{e:?}");
 }
+
+#[test]
+fn bad_flags_are_refused_before_anything_is_written() {
+    let d = tempfile::tempdir().unwrap();
+    let out = d.path().join("run");
+    for (args, why) in [
+        (vec!["--env", "MiniGrid-Nope", "--method", "aim"], "known ids: MiniGrid-MultiRoom-N2-S4-v0"),
+        (vec!["--env", "MiniGrid-MultiRoom-N2-S4-v0", "--method", "aim", "--expert", "bfs"], "the expert is the person at the page"),
+        (vec!["--env", "MiniGrid-MultiRoom-N2-S4-v0", "--method", "aim", "--rate", "0"], "--rate 0"),
+        (vec!["--env", "MiniGrid-MultiRoom-N2-S4-v0", "--method", "aim", "--log-steps"], "`log_steps`"),
+        (vec!["--env", "MiniGrid-MultiRoom-N2-S4-v0", "--method", "aim", "--shadow", "planner"], "--shadow planner"),
+    ] {
+        let o = Command::new(env!("CARGO_BIN_EXE_aim")).arg("serve").args(&args).args(["--port", "0", "--out", out.to_str().unwrap()]).output().unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {err}");
+        assert!(err.contains(why), "{args:?}: {err}");
+        assert!(!out.exists(), "{args:?}: nothing written");
+    }
+}

@@ -42,24 +42,30 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     if !(args.rate.is_finite() && args.rate > 0.0 && args.rate <= 100.0) {
         anyhow::bail!("--rate {}: expected agent steps per second in (0, 100]", args.rate);
     }
-    let run = if let Some(dir) = &t.resume {
+    // Everything is made and checked before the run directory is touched.
+    let config = if let Some(dir) = &t.resume {
         let changing = super::train::run_changing_flags(t);
         if !changing.is_empty() {
             anyhow::bail!("--resume continues a run exactly as its config.toml says; {} would change it", changing.join(", "));
         }
-        Interactive::resume(dir, None).with_context(|| format!("cannot resume `{}`", dir.display()))?
+        aim_learn::train::load_config(dir).with_context(|| format!("cannot resume `{}`", dir.display()))?
     } else {
         let mut cfg = super::train::config_from(t)?;
+        // The page draws the registry's environments (the known ids, or a suggestion).
+        aim_envs::spec(&cfg.env.id)?;
         cfg.expert = Some(format!("{}:person", aim_learn::config::EXTERNAL_EXPERT));
-        let dir = t.out.clone().context("--out DIR is required for a new run (or --resume DIR)")?;
-        Interactive::start(&cfg, None, &dir)?
+        cfg
     };
-    let cfg = run.session().cfg.clone();
+    let cfg = aim_learn::session::resolve_for(&config, None)?;
     let env = aim_envs::make_with(cfg.env_id(), &cfg.train_env)?;
     let eval_env = aim_envs::make_with(cfg.env_id(), &cfg.eval_env)?;
     let shadow = match &args.shadow {
         Some(name) => Some(aim_learn::neural_expert::make_expert(&*env, name, cfg.seed).with_context(|| format!("--shadow {name}"))?),
         None => None,
+    };
+    let run = match &t.resume {
+        Some(dir) => Interactive::resume(dir, None).with_context(|| format!("cannot resume `{}`", dir.display()))?,
+        None => Interactive::start(&config, None, &t.out.clone().context("--out DIR is required for a new run (or --resume DIR)")?)?,
     };
     let metadrive = cfg.spec.is_some_and(|s| s.is_metadrive());
     let period = if metadrive { Duration::from_millis(100) } else { Duration::from_secs_f64(1.0 / args.rate) };
