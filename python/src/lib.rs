@@ -232,28 +232,8 @@ impl Expert {
             return Err(PyValueError::new_err(format!("`{}` reads the environment's full state, not an observation: use act(env)", expert.name())));
         }
         let inner = env.env();
-        let o = match inner.observation_space() {
-            Space::Box { shape, .. } if shape.len() == 1 => {
-                let v: Vec<f32> = if let Ok(a) = obs.extract::<PyReadonlyArrayDyn<'_, f32>>() {
-                    a.as_array().iter().copied().collect()
-                } else {
-                    let a: PyReadonlyArrayDyn<'_, f64> = obs.extract().map_err(|_| PyTypeError::new_err(format!("observation: expected a float array of {} values", shape[0])))?;
-                    a.as_array().iter().map(|&x| x as f32).collect()
-                };
-                if v.len() != shape[0] {
-                    return Err(PyValueError::new_err(format!("observation with {} values: expected {}", v.len(), shape[0])));
-                }
-                Observation::Vector(v)
-            }
-            Space::Box { shape, .. } => {
-                let arr: PyReadonlyArrayDyn<'_, u8> = obs.extract().map_err(|_| PyTypeError::new_err(format!("observation: expected a uint8 image of shape {shape:?}")))?;
-                if arr.shape() != shape.as_slice() {
-                    return Err(PyValueError::new_err(format!("observation of shape {:?}: expected {shape:?}", arr.shape())));
-                }
-                Observation::Grid(aim_envs::GridObservation { image: arr.as_array().iter().copied().collect(), width: shape[0], height: shape[1], channels: shape[2], direction: 0 })
-            }
-            other => return Err(PyValueError::new_err(format!("observation space {other} is not supported"))),
-        };
+        let spaces = aim_learn::agent::Spaces::new(&inner.observation_space(), &inner.action_space()).map_err(|e| PyValueError::new_err(e.to_string()))?;
+        let o = learner_obs(&spaces, obs)?;
         match expert.act(&**inner, &o).map_err(|e| PyValueError::new_err(e.to_string()))? {
             Action::Discrete(i) => Ok((i as i64).into_pyobject(py)?.into_any()),
             Action::Continuous(v) => Ok(PyArray1::from_slice(py, &v).into_any()),

@@ -228,9 +228,9 @@ impl Run {
         w.map(Some).map_err(|e| log_error(dir, e))
     }
 
-    /// Evaluates the agent alone on the held-out seeds and records the figures.
+    /// Evaluates the agent alone on the held-out seeds and records the figures (which checks
+    /// the weights before writing anything).
     fn evaluate(&mut self, dir: &Path, wall_s: f64) -> Result<(), TrainError> {
-        self.session.check_weights(dir)?;
         let r = {
             let cfg = &self.session.cfg;
             let act = self.session.actor();

@@ -130,11 +130,16 @@ fn run_metadrive(args: &Args) -> anyhow::Result<ExitCode> {
 /// Encodes an RGB8 buffer as PNG (compressed hard: pictures and figures are mostly flat colour,
 /// and figures go into READMEs and HTML pages).
 pub fn encode_png(width: u32, height: u32, rgb: &[u8]) -> anyhow::Result<Vec<u8>> {
+    encode_png_with(width, height, rgb, png::Compression::Best)
+}
+
+/// [`encode_png`] at a chosen compression (`aim serve`'s live frames: fast).
+pub fn encode_png_with(width: u32, height: u32, rgb: &[u8], compression: png::Compression) -> anyhow::Result<Vec<u8>> {
     let mut bytes = Vec::new();
     let mut enc = png::Encoder::new(&mut bytes, width, height);
     enc.set_color(png::ColorType::Rgb);
     enc.set_depth(png::BitDepth::Eight);
-    enc.set_compression(png::Compression::Best);
+    enc.set_compression(compression);
     enc.set_adaptive_filter(png::AdaptiveFilterType::Adaptive);
     let mut writer = enc.write_header().context("encoding PNG")?;
     writer.write_image_data(rgb).context("encoding PNG")?;

@@ -100,15 +100,15 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         .block_on(tokio::net::TcpListener::bind((args.bind, args.port)))
         .with_context(|| format!("cannot listen on {}:{} (another `aim serve`? try --port 0)", args.bind, args.port))?;
     let addr = listener.local_addr()?;
+    let done = Arc::new(tokio::sync::Notify::new());
+    let mut tr = Trainer::new(run, env, eval_env, shadow, rx, hub, stop.clone(), period)?;
     println!("aim serve: {} on {}, run directory {}", method, cfg.env_id(), dir.display());
     println!("open http://{addr}/?token={token}");
     use std::io::Write;
     std::io::stdout().flush().ok();
-    let done = Arc::new(tokio::sync::Notify::new());
     let trainer = {
-        let (done, stop) = (done.clone(), stop.clone());
+        let done = done.clone();
         std::thread::Builder::new().name("trainer".into()).spawn(move || {
-            let mut tr = Trainer::new(run, env, eval_env, shadow, rx, hub, stop, period)?;
             let out = tr.run();
             tr.write_latency().ok();
             eprintln!("aim serve: latency {}", tr.latency.summary());

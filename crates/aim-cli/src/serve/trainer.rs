@@ -153,7 +153,7 @@ impl Trainer {
             None => None,
         };
         let last_eval = run.session().last_eval().map(|e| serde_json::to_value(e).expect("json"));
-        Ok(Self {
+        let t = Self {
             run,
             env,
             eval_env,
@@ -172,7 +172,10 @@ impl Trainer {
             last_eval,
             shadow_log,
             state: "waiting",
-        })
+        };
+        // `/status` tells the run's counters from the start (a resumed run's too).
+        t.update_status(None);
+        Ok(t)
     }
 
     fn discrete(&self) -> bool {
@@ -404,15 +407,7 @@ impl Trainer {
         } else {
             return None;
         };
-        let mut bytes = Vec::new();
-        let mut enc = png::Encoder::new(&mut bytes, img.width as u32, img.height as u32);
-        enc.set_color(png::ColorType::Rgb);
-        enc.set_depth(png::BitDepth::Eight);
-        enc.set_compression(png::Compression::Fast);
-        let mut w = enc.write_header().ok()?;
-        w.write_image_data(&img.data).ok()?;
-        w.finish().ok()?;
-        Some(bytes)
+        crate::commands::render::encode_png_with(img.width as u32, img.height as u32, &img.data, png::Compression::Fast).ok()
     }
 
     /// A frame: the picture, the agent's proposal and whether it asks; `applied`: the step just
