@@ -10,9 +10,9 @@ use anyhow::Context;
 pub enum Preset {
     /// The paper's hyperparameters (the defaults).
     Paper,
-    /// The AIM authors' MetaDrive code: 5 Adam steps per call, pi_r retrained every 25
-    /// demonstrations, the expert driving a 200-step warm-up, no TD, a 400-300 proxy critic,
-    /// their sampled neural expert (MetaDrive-Safe-v0 only).
+    /// The AIM authors' MetaDrive code: pi_r and the 400-300 proxy critic retrained every 25
+    /// demonstrations (125 and 25 Adam steps), the expert driving a 200-step warm-up, no TD,
+    /// a neural expert on the agent's observation (MetaDrive-Safe-v0 only).
     Authors,
 }
 

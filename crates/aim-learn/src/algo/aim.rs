@@ -34,6 +34,8 @@
 //! 3. eps recomputed as training goes: `recompute_eps = true` (the paper sets it once).
 //! 4. MiniGrid: delta 0.1 (`delta`), seven actions and four stacked frames (env options).
 //! 5. beta also recomputed at every episode end (their MetaDrive code): `beta_at_episode_end`.
+//! 6. Q^I trained in bursts as B_h grows (their MetaDrive code: 25 steps whenever B_h holds 25
+//!    new samples, then beta recomputed) instead of after every agent step: `proxy_every`.
 //!
 //! A diagnostic option of ours: `td_bootstrap = "agent"` bootstraps discrete J_TD at the agent's
 //! next action instead of the max over a'. With Q^I = +1 meaning "the expert would intervene",
@@ -81,6 +83,10 @@ pub struct AimConfig {
     /// Hidden widths of the proxy Q's MLP (continuous actions); None: the policy's 256-256
     /// (the authors' separate critic: 400-300).
     pub proxy_hidden: Option<Vec<usize>>,
+    /// Train Q^I in bursts as the authors' MetaDrive code did: whenever B_h holds n more
+    /// samples than at Q^I's last training, n gradient steps (one per new sample), then beta is
+    /// recomputed. None (the paper, Alg. 2): `grad_steps` steps after every agent step.
+    pub proxy_every: Option<usize>,
 }
 
 /// See [`AimConfig::td_bootstrap`].
@@ -109,6 +115,7 @@ impl Default for AimConfig {
             warmup_expert_drives: false,
             warmup_bc_steps: None,
             proxy_hidden: None,
+            proxy_every: None,
         }
     }
 }
@@ -127,6 +134,9 @@ impl AimConfig {
         }
         if self.warmup_expert_drives && self.warmup_steps.is_none() {
             return Err("`aim.warmup_expert_drives`: needs `aim.warmup_steps` (the expert drives that many steps)".into());
+        }
+        if self.proxy_every == Some(0) {
+            return Err("`aim.proxy_every`: must be at least 1 (B_h samples between Q^I trainings)".into());
         }
         if self.proxy_hidden.as_ref().is_some_and(|h| h.is_empty() || h.contains(&0)) {
             return Err("`aim.proxy_hidden`: must list positive widths, e.g. [400, 300]".into());
@@ -153,6 +163,8 @@ pub struct Aim {
     beta: f64,
     /// Switch-to-agent threshold (Eq. 8).
     pub(crate) eps: f64,
+    /// B_h's size when Q^I last trained (`proxy_every`).
+    proxy_trained_at: usize,
 }
 
 /// What AIM resumes from besides its networks.
@@ -162,6 +174,8 @@ struct AimState {
     /// None while beta is not set (infinite).
     beta: Option<f64>,
     eps: f64,
+    #[serde(default)]
+    proxy_trained_at: usize,
 }
 
 impl Aim {
@@ -178,7 +192,7 @@ impl Aim {
             _ => WarmUp::HumanGated { end, eps: expert_eps },
         };
         let gate = RobotGate::new(warm_up);
-        Self { kind, objective: Aim::j_step, cfg, proxy_q, target_q, gate, beta: f64::INFINITY, eps: 0.0 }
+        Self { kind, objective: Aim::j_step, cfg, proxy_q, target_q, gate, beta: f64::INFINITY, eps: 0.0, proxy_trained_at: 0 }
     }
 
     /// Trains Q^I with `step` instead of J (an ablation passes its loss in).
@@ -203,17 +217,34 @@ impl Aim {
             l.schedule.trained_at = l.human.len();
         }
         let n = self.cfg.q_init_steps.unwrap_or(done.steps * l.grad_steps as u64).max(1);
-        let mut total = 0.0;
-        for _ in 0..n {
-            total += self.proxy_q_step(l);
-        }
+        let proxy_q = self.proxy_q_steps(l, n as usize);
+        self.proxy_trained_at = l.human.len();
         self.eps = switch_to_agent_threshold(l);
         self.beta = self.switch_to_human_threshold(l);
-        Losses { policy: None, proxy_q: Some(total / n as f32) }
+        Losses { policy: None, proxy_q }
     }
 
     fn proxy_q_step(&mut self, l: &mut Learner) -> f32 {
         (self.objective)(self, l)
+    }
+
+    /// `n` steps on Q^I; their mean loss.
+    fn proxy_q_steps(&mut self, l: &mut Learner, n: usize) -> Option<f32> {
+        let total: f32 = (0..n).map(|_| self.proxy_q_step(l)).sum();
+        (n > 0).then(|| total / n as f32)
+    }
+
+    /// With `proxy_every` = n (the authors' schedule): once B_h holds n samples more than at
+    /// Q^I's last training, one step per new sample, then beta (Eq. 6) recomputed.
+    fn proxy_q_burst(&mut self, l: &mut Learner, n: usize) -> Option<f32> {
+        let new = l.human.len().saturating_sub(self.proxy_trained_at);
+        if new < n {
+            return None;
+        }
+        self.proxy_trained_at = l.human.len();
+        let loss = self.proxy_q_steps(l, new);
+        self.beta = self.switch_to_human_threshold(l);
+        loss
     }
 
     /// One gradient step on J = J_AIM + J_TD (Eq. 5), then the Polyak update of the target.
@@ -322,6 +353,8 @@ impl Method for Aim {
         if control.expert_acts {
             // Alg. 2: "Train pi_r on B_h with the loss function Eq. 9".
             let policy = l.train_policy();
+            // The authors' schedule: Q^I trains (and beta is recomputed) as B_h grows.
+            let proxy_q = self.cfg.proxy_every.and_then(|n| self.proxy_q_burst(l, n));
             if !self.gate.takeover() {
                 // The demonstration ended: "After each human demonstration, AIM updates beta"
                 // (Sec. 4.3).
@@ -330,14 +363,17 @@ impl Method for Aim {
                     self.eps = switch_to_agent_threshold(l);
                 }
             }
-            Losses { policy, proxy_q: None }
+            Losses { policy, proxy_q }
         } else {
-            // Alg. 2: "Train Q^I with the loss function J".
-            let mut total = 0.0;
-            for _ in 0..l.grad_steps {
-                total += self.proxy_q_step(l);
+            // Alg. 2: "Train Q^I with the loss function J" (or, on the authors' schedule,
+            // nothing until B_h grows).
+            let proxy_q = if self.cfg.proxy_every.is_some() { None } else { self.proxy_q_steps(l, l.grad_steps) };
+            if self.beta.is_infinite() {
+                // No agent step before this one (the expert drove the whole warm-up): beta is
+                // set from the first B_r sample on, or the agent would never ask.
+                self.beta = self.switch_to_human_threshold(l);
             }
-            Losses { policy: None, proxy_q: Some(total / l.grad_steps as f32) }
+            Losses { policy: None, proxy_q }
         }
     }
 
@@ -367,7 +403,7 @@ impl Method for Aim {
     }
 
     fn save_state(&self) -> String {
-        encode_state(&AimState { phase: self.gate.phase(), beta: self.beta.is_finite().then_some(self.beta), eps: self.eps })
+        encode_state(&AimState { phase: self.gate.phase(), beta: self.beta.is_finite().then_some(self.beta), eps: self.eps, proxy_trained_at: self.proxy_trained_at })
     }
 
     fn load_state(&mut self, json: &str) -> Result<(), StateError> {
@@ -375,6 +411,7 @@ impl Method for Aim {
         self.gate.restore(s.phase);
         self.beta = s.beta.unwrap_or(f64::INFINITY);
         self.eps = s.eps;
+        self.proxy_trained_at = s.proxy_trained_at;
         Ok(())
     }
 
@@ -488,6 +525,27 @@ mod tests {
     }
 
     #[test]
+    fn proxy_every_trains_q_in_bursts_and_refreshes_beta() {
+        let mut l = learner(); // B_h holds 20 samples
+        let cfg = AimConfig { proxy_every: Some(25), ..AimConfig::default() };
+        cfg.validate().unwrap();
+        let mut aim = Aim::new(MethodKind::Aim, cfg, 0.1, QNet::new(&l.spaces, 1e-4, 3));
+        let before = aim.proxy_q.snapshot().unwrap();
+        assert!(aim.proxy_q_burst(&mut l, 25).is_none(), "20 new samples < 25: no training");
+        assert_eq!(aim.proxy_q.snapshot().unwrap(), before);
+        assert!(aim.proxy_q_burst(&mut l, 20).is_some());
+        assert_eq!(aim.proxy_trained_at, 20);
+        assert_ne!(aim.proxy_q.snapshot().unwrap(), before);
+        assert!(aim.proxy_q_burst(&mut l, 20).is_none(), "nothing new since");
+        // The burst count survives a save and load.
+        let mut other = Aim::new(MethodKind::Aim, aim.cfg.clone(), 0.1, QNet::new(&l.spaces, 1e-4, 3));
+        other.load_state(&aim.save_state()).unwrap();
+        assert_eq!(other.proxy_trained_at, 20);
+        let bad = AimConfig { proxy_every: Some(0), ..AimConfig::default() };
+        assert!(bad.validate().unwrap_err().contains("proxy_every"));
+    }
+
+    #[test]
     fn the_authors_warm_up_lets_the_expert_drive() {
         let l = learner();
         let s = &l.human.obs[..147];
@@ -498,5 +556,25 @@ mod tests {
         assert!(aim.gate(&l, s, &[2.0], &[2.0]).expert_acts);
         let bad = AimConfig { warmup_expert_drives: true, ..AimConfig::default() };
         assert!(bad.validate().unwrap_err().contains("warmup_steps"));
+    }
+
+    #[test]
+    fn beta_is_set_from_the_first_agent_step_after_an_expert_driven_warm_up() {
+        let mut l = learner();
+        let s = l.human.obs[..147].to_vec();
+        let cfg = AimConfig { warmup_steps: Some(2), warmup_expert_drives: true, ..AimConfig::default() };
+        let mut aim = Aim::new(MethodKind::Aim, cfg, 0.1, QNet::new(&l.spaces, 1e-4, 3));
+        let expert = Control { expert_acts: true, expert_involved: true };
+        for _ in 0..2 {
+            assert!(aim.gate(&l, &s, &[2.0], &[2.0]).expert_acts);
+            aim.after_step(&mut l, expert);
+        }
+        assert!(!aim.in_warm_up());
+        // B_r is empty when the warm-up ends: beta is not set yet,
+        assert!(aim.beta.is_infinite());
+        // and is once the agent has driven a step.
+        l.novice.push(&Transition { obs: s.clone(), action: vec![1.0], next_obs: s.clone(), terminated: false, agent_action: vec![1.0] });
+        aim.after_step(&mut l, Control { expert_acts: false, expert_involved: false });
+        assert!(aim.beta.is_finite());
     }
 }
