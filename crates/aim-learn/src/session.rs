@@ -70,7 +70,7 @@ impl Session {
             rng: Pcg64::from_seed(splitmix64(s ^ 0xBA7C4)),
             batch_size: cfg.batch_size,
             grad_steps: cfg.grad_steps,
-            schedule: crate::algo::PolicySchedule { every: cfg.policy_delay, trained_at: 0 },
+            schedule: crate::algo::BurstSchedule { every: cfg.policy_delay, trained_at: 0 },
             spaces,
         };
         let method = cfg.method.build(&cfg.methods, &cfg.spaces, splitmix64(s ^ 0x9F0C5));

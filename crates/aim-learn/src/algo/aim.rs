@@ -41,7 +41,7 @@
 //! next action instead of the max over a'. With Q^I = +1 meaning "the expert would intervene",
 //! the printed max takes the most intervention-prone action at s', not the agent's.
 
-use super::{decode_state, encode_state, Learner, Losses, Method, MethodKind, StateError, StepValues};
+use super::{decode_state, encode_state, BurstSchedule, Learner, Losses, Method, MethodKind, StateError, StepValues};
 use crate::agent::{QLabel, QNet};
 use crate::buffer::{sample_indices, sample_union};
 use crate::gate::{action_differs, quantile, Control, Phase, RobotGate, WarmUp, WarmUpDone, WarmUpEnd};
@@ -163,8 +163,8 @@ pub struct Aim {
     beta: f64,
     /// Switch-to-agent threshold (Eq. 8).
     pub(crate) eps: f64,
-    /// B_h's size when Q^I last trained (`proxy_every`).
-    proxy_trained_at: usize,
+    /// When Q^I trains on the authors' schedule (`proxy_every`).
+    proxy_schedule: BurstSchedule,
 }
 
 /// What AIM resumes from besides its networks.
@@ -192,7 +192,8 @@ impl Aim {
             _ => WarmUp::HumanGated { end, eps: expert_eps },
         };
         let gate = RobotGate::new(warm_up);
-        Self { kind, objective: Aim::j_step, cfg, proxy_q, target_q, gate, beta: f64::INFINITY, eps: 0.0, proxy_trained_at: 0 }
+        let proxy_schedule = BurstSchedule { every: cfg.proxy_every.unwrap_or(1), trained_at: 0 };
+        Self { kind, objective: Aim::j_step, cfg, proxy_q, target_q, gate, beta: f64::INFINITY, eps: 0.0, proxy_schedule }
     }
 
     /// Trains Q^I with `step` instead of J (an ablation passes its loss in).
@@ -218,7 +219,7 @@ impl Aim {
         }
         let n = self.cfg.q_init_steps.unwrap_or(done.steps * l.grad_steps as u64).max(1);
         let proxy_q = self.proxy_q_steps(l, n as usize);
-        self.proxy_trained_at = l.human.len();
+        self.proxy_schedule.trained_at = l.human.len();
         self.eps = switch_to_agent_threshold(l);
         self.beta = self.switch_to_human_threshold(l);
         Losses { policy: None, proxy_q }
@@ -236,12 +237,8 @@ impl Aim {
 
     /// With `proxy_every` = n (the authors' schedule): once B_h holds n samples more than at
     /// Q^I's last training, one step per new sample, then beta (Eq. 6) recomputed.
-    fn proxy_q_burst(&mut self, l: &mut Learner, n: usize) -> Option<f32> {
-        let new = l.human.len().saturating_sub(self.proxy_trained_at);
-        if new < n {
-            return None;
-        }
-        self.proxy_trained_at = l.human.len();
+    fn proxy_q_burst(&mut self, l: &mut Learner) -> Option<f32> {
+        let new = self.proxy_schedule.due(l.human.len())?;
         let loss = self.proxy_q_steps(l, new);
         self.beta = self.switch_to_human_threshold(l);
         loss
@@ -354,7 +351,7 @@ impl Method for Aim {
             // Alg. 2: "Train pi_r on B_h with the loss function Eq. 9".
             let policy = l.train_policy();
             // The authors' schedule: Q^I trains (and beta is recomputed) as B_h grows.
-            let proxy_q = self.cfg.proxy_every.and_then(|n| self.proxy_q_burst(l, n));
+            let proxy_q = if self.cfg.proxy_every.is_some() { self.proxy_q_burst(l) } else { None };
             if !self.gate.takeover() {
                 // The demonstration ended: "After each human demonstration, AIM updates beta"
                 // (Sec. 4.3).
@@ -403,7 +400,7 @@ impl Method for Aim {
     }
 
     fn save_state(&self) -> String {
-        encode_state(&AimState { phase: self.gate.phase(), beta: self.beta.is_finite().then_some(self.beta), eps: self.eps, proxy_trained_at: self.proxy_trained_at })
+        encode_state(&AimState { phase: self.gate.phase(), beta: self.beta.is_finite().then_some(self.beta), eps: self.eps, proxy_trained_at: self.proxy_schedule.trained_at })
     }
 
     fn load_state(&mut self, json: &str) -> Result<(), StateError> {
@@ -411,7 +408,7 @@ impl Method for Aim {
         self.gate.restore(s.phase);
         self.beta = s.beta.unwrap_or(f64::INFINITY);
         self.eps = s.eps;
-        self.proxy_trained_at = s.proxy_trained_at;
+        self.proxy_schedule.trained_at = s.proxy_trained_at;
         Ok(())
     }
 
@@ -514,7 +511,7 @@ mod tests {
     #[test]
     fn policy_delay_trains_in_bursts_of_grad_steps_per_new_sample() {
         let mut l = learner();
-        l.schedule = crate::algo::PolicySchedule { every: 25, trained_at: 0 };
+        l.schedule = crate::algo::BurstSchedule { every: 25, trained_at: 0 };
         assert!(l.train_policy().is_none(), "20 new samples < 25: no training");
         let before = l.policy.snapshot().unwrap();
         l.schedule.every = 20;
@@ -531,16 +528,17 @@ mod tests {
         cfg.validate().unwrap();
         let mut aim = Aim::new(MethodKind::Aim, cfg, 0.1, QNet::new(&l.spaces, 1e-4, 3));
         let before = aim.proxy_q.snapshot().unwrap();
-        assert!(aim.proxy_q_burst(&mut l, 25).is_none(), "20 new samples < 25: no training");
+        assert!(aim.proxy_q_burst(&mut l).is_none(), "20 new samples < 25: no training");
         assert_eq!(aim.proxy_q.snapshot().unwrap(), before);
-        assert!(aim.proxy_q_burst(&mut l, 20).is_some());
-        assert_eq!(aim.proxy_trained_at, 20);
+        aim.proxy_schedule.every = 20;
+        assert!(aim.proxy_q_burst(&mut l).is_some());
+        assert_eq!(aim.proxy_schedule.trained_at, 20);
         assert_ne!(aim.proxy_q.snapshot().unwrap(), before);
-        assert!(aim.proxy_q_burst(&mut l, 20).is_none(), "nothing new since");
+        assert!(aim.proxy_q_burst(&mut l).is_none(), "nothing new since");
         // The burst count survives a save and load.
         let mut other = Aim::new(MethodKind::Aim, aim.cfg.clone(), 0.1, QNet::new(&l.spaces, 1e-4, 3));
         other.load_state(&aim.save_state()).unwrap();
-        assert_eq!(other.proxy_trained_at, 20);
+        assert_eq!(other.proxy_schedule.trained_at, 20);
         let bad = AimConfig { proxy_every: Some(0), ..AimConfig::default() };
         assert!(bad.validate().unwrap_err().contains("proxy_every"));
     }

@@ -196,41 +196,46 @@ pub struct Learner {
     pub batch_size: usize,
     pub grad_steps: usize,
     /// When pi_r trains (every call, or in bursts as the authors' code did).
-    pub schedule: PolicySchedule,
+    pub schedule: BurstSchedule,
 }
 
-/// When "train pi_r on B_h" happens.
+/// When a network trains on B_h: at every call, or in bursts as the authors' code did (pi_r
+/// through `policy_delay`, AIM's Q^I through `aim.proxy_every`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct PolicySchedule {
-    /// 1: `grad_steps` Adam steps at every call (the paper). n > 1: nothing until B_h holds n
-    /// samples more than at the last training, then `grad_steps` steps per new sample (the
-    /// authors' `policy_delay`: 25 new samples, 25 x 5 = 125 Adam steps).
+pub struct BurstSchedule {
+    /// 1: at every call (the paper). n > 1: nothing until B_h holds n samples more than at the
+    /// last training, then a burst sized by the new samples (the authors' `policy_delay`: 25 new
+    /// samples, 25 x 5 = 125 Adam steps).
     pub every: usize,
     /// B_h's size at the last training.
     pub trained_at: usize,
 }
 
-impl Default for PolicySchedule {
+impl Default for BurstSchedule {
     fn default() -> Self {
         Self { every: 1, trained_at: 0 }
     }
 }
 
+impl BurstSchedule {
+    /// A burst is due once B_h (`len` samples) holds `every` more samples than at the last
+    /// training: marks it trained and returns how many samples are new.
+    pub fn due(&mut self, len: usize) -> Option<usize> {
+        let new = len.saturating_sub(self.trained_at);
+        if new < self.every {
+            return None;
+        }
+        self.trained_at = len;
+        Some(new)
+    }
+}
+
 impl Learner {
     /// "Train pi_r on B_h": `grad_steps` Adam steps of the BC loss on minibatches of B_h (or,
-    /// with a [`PolicySchedule`] burst, none or a burst). Returns the mean loss, or None while
+    /// with a [`BurstSchedule`] burst, none or a burst). Returns the mean loss, or None while
     /// B_h is empty or no training happened.
     pub fn train_policy(&mut self) -> Option<f32> {
-        let steps = if self.schedule.every <= 1 {
-            self.grad_steps
-        } else {
-            let new = self.human.len().saturating_sub(self.schedule.trained_at);
-            if new < self.schedule.every {
-                return None;
-            }
-            self.schedule.trained_at = self.human.len();
-            self.grad_steps * new
-        };
+        let steps = if self.schedule.every <= 1 { self.grad_steps } else { self.grad_steps * self.schedule.due(self.human.len())? };
         self.bc_steps(steps)
     }
 
