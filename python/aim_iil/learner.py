@@ -229,8 +229,7 @@ class Learner:
                 obs, _ = env.reset(seed=self.next_episode_seed())
                 self.begin_episode(obs)
             if self.evaluation_due():
-                c = self.counters
-                self.record_evaluation(evaluate(self, eval_env, c["eval_episodes"], c["eval_seed_start"], success=success))
+                self.record_evaluation(evaluate(self, eval_env, seeds=self._l.eval_plan(), success=success))
             if self.done():
                 return self.finish()
             _, asks = self.propose()
@@ -264,28 +263,32 @@ class Policy:
         return self._p.predict(_obs(obs))
 
 
-def evaluate(learner: "Learner | Policy", env: gym.Env, episodes: int = 50, seed_start: int = 0, *, success: Callable[[float, bool, dict], bool] = success_of) -> dict:
-    """The agent alone, greedily, on episodes seeded `seed_start..` (the native evaluation):
-    success rate, mean return, length and cost, and on driving environments the route
-    completion and crash rate."""
+def evaluate(learner: "Learner | Policy", env: gym.Env, episodes: int = 50, seed_start: int = 0, *, seeds: "list[tuple[int, int]] | None" = None, success: Callable[[float, bool, dict], bool] = success_of) -> dict:
+    """The agent alone, greedily, on episodes seeded `seed_start..` (the native evaluation), or
+    on `seeds`, `(seed, times)` pairs, an episode counted `times` times (a run's evaluation
+    plan, `eval_draw_from`): success rate, mean return, length and cost, and on driving
+    environments the route completion and crash rate."""
     succ = ret = length = cost = 0.0
     route, crashes, driving = 0.0, 0, False
-    for i in range(episodes):
-        obs, _ = env.reset(seed=seed_start + i)
+    if seeds is None:
+        seeds = [(seed_start + i, 1) for i in range(episodes)]
+    episodes = sum(k for _, k in seeds)
+    for seed, k in seeds:
+        obs, _ = env.reset(seed=seed)
         crashed = False
         while True:
             obs, reward, terminated, truncated, info = env.step(learner.predict(obs))
-            ret += float(reward)
-            cost += float(info.get("cost", 0.0))
-            length += 1
-            succ += success(reward, terminated, info)
+            ret += k * float(reward)
+            cost += k * float(info.get("cost", 0.0))
+            length += k
+            succ += k * success(reward, terminated, info)
             if "route_completion" in info:
                 driving = True
                 crashed |= bool(info.get("crash_vehicle", False) or info.get("crash_object", False))
             if terminated or truncated:
                 if driving:
-                    route += float(info.get("route_completion", 0.0))
-                crashes += crashed
+                    route += k * float(info.get("route_completion", 0.0))
+                crashes += k * crashed
                 break
     n = max(episodes, 1)
     out = {"episodes": episodes, "success_rate": succ / n, "mean_return": ret / n, "mean_length": length / n, "mean_cost": cost / n}

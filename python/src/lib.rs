@@ -539,6 +539,12 @@ impl Learner {
         d.set_item("in_warm_up", s.method.in_warm_up())?;
         Ok(d)
     }
+    /// The episodes of the evaluation due now: `(seed, times)` pairs (`eval_draw_from` draws
+    /// them at random; by default each of `eval_episodes` seeds once).
+    fn eval_plan(&mut self) -> Vec<(u64, u64)> {
+        let s = self.run().session();
+        aim_learn::eval::eval_plan(&s.cfg, s.acc.expert_involved_steps)
+    }
     /// The gate's thresholds now (`aim.beta`, ...), as in metrics.csv.
     fn gate_values(&mut self) -> Vec<(String, Option<f64>)> {
         self.run().session().method.gate_values().into_iter().map(|(k, v)| (k.to_string(), v)).collect()

@@ -71,6 +71,11 @@ pub struct TrainConfig {
     /// First seed of the held-out evaluation episodes.
     #[serde(default)]
     pub eval_seed_start: u64,
+    /// Draw each evaluation's episodes at random, with replacement, from this many seeds from
+    /// `eval_seed_start` (the AIM authors' evaluation: 100 episodes on random test maps of the
+    /// 50, every 10 expert-involved steps); unset: `eval_episodes` seeds in order, each once.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub eval_draw_from: Option<u64>,
     /// The run also ends after this many environment steps (default 5 x budget). The paper caps
     /// the expert-involved steps at 2,000, yet its robot-gated runs stop well before spending
     /// them (MiniGrid AIM: 0.4K expert data, 4.4K total steps): a total-step horizon is implied.
@@ -303,7 +308,13 @@ impl TrainConfig {
         if c.seed >= TRAIN_SEED_STRIDE {
             return Err(bad("seed", format!("{} is too large: seeds must be below {TRAIN_SEED_STRIDE}", c.seed)));
         }
-        if c.eval_seed_start.saturating_add(c.eval_episodes) > TRAIN_SEED_STRIDE {
+        if c.eval_draw_from == Some(0) {
+            return Err(bad("eval_draw_from", "must be at least 1 (the number of evaluation seeds drawn from)"));
+        }
+        if c.eval_draw_from.is_some_and(|n| n > big) {
+            return Err(bad("eval_draw_from", format!("is too large: at most {big}")));
+        }
+        if c.eval_seed_start.saturating_add(c.eval_draw_from.unwrap_or(c.eval_episodes)) > TRAIN_SEED_STRIDE {
             return Err(bad("eval_seed_start", format!("evaluation seeds must stay below {TRAIN_SEED_STRIDE}, disjoint from training seeds")));
         }
         if !(c.lr > 0.0 && c.lr <= MAX_LR) {
@@ -346,6 +357,7 @@ impl TrainConfig {
             eval_every: c.eval_every,
             eval_episodes: c.eval_episodes,
             eval_seed_start: c.eval_seed_start,
+            eval_draw_from: c.eval_draw_from,
             max_total_steps,
             save_every: c.save_every,
             log_steps: c.log_steps,
@@ -379,6 +391,8 @@ pub struct Resolved {
     pub eval_every: u64,
     pub eval_episodes: u64,
     pub eval_seed_start: u64,
+    /// Evaluation episodes drawn at random from this many seeds ([`crate::eval::eval_plan`]).
+    pub eval_draw_from: Option<u64>,
     pub max_total_steps: u64,
     /// Save the state every this many environment steps too (0: never mid-episode).
     pub save_every: u64,

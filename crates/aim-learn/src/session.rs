@@ -684,7 +684,7 @@ mod tests {
             if run.evaluation_due() {
                 let e = {
                     let act = run.session().actor();
-                    crate::eval::evaluate_with(&mut *eval_env, &mut |s| act(s), &r.spaces, r.eval_episodes, r.eval_seed_start)?
+                    crate::eval::evaluate_run(&mut *eval_env, &mut |s| act(s), &r, run.session().acc.expert_involved_steps)?
                 };
                 run.record_evaluation(e)?;
             }

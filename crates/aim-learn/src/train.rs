@@ -234,7 +234,7 @@ impl Run {
         let r = {
             let cfg = &self.session.cfg;
             let act = self.session.actor();
-            evaluate_with(&mut *self.eval_env, &mut |s| act(s), &cfg.spaces, cfg.eval_episodes, cfg.eval_seed_start)?
+            crate::eval::evaluate_run(&mut *self.eval_env, &mut |s| act(s), cfg, self.session.acc.expert_involved_steps)?
         };
         self.session.record_evaluation(dir, r, wall_s)
     }

@@ -331,7 +331,8 @@ struct ExpertFigures {
 
 fn expert_row(cfg: &Resolved) -> anyhow::Result<ExpertFigures> {
     // The very episodes the runs are evaluated on.
-    let r = super::expert::evaluate_expert(cfg.env_id(), &cfg.eval_env, Some(&cfg.expert), cfg.seed, cfg.eval_episodes, cfg.eval_seed_start)?;
+    // Drawn evaluations (`eval_draw_from`) estimate the mean over the pool: the expert runs it whole.
+    let r = super::expert::evaluate_expert(cfg.env_id(), &cfg.eval_env, Some(&cfg.expert), cfg.seed, cfg.eval_draw_from.unwrap_or(cfg.eval_episodes), cfg.eval_seed_start)?;
     Ok(ExpertFigures { name: r.expert, success: r.success_rate, ret: r.mean_return, route: r.route_completion })
 }
 

@@ -66,6 +66,11 @@ pub struct TrainArgs {
     /// Episodes of each evaluation.
     #[arg(long)]
     pub(crate) eval_episodes: Option<u64>,
+    /// Draw each evaluation's episodes at random from this many seeds (the AIM authors'
+    /// evaluation: `--eval-every 10 --eval-episodes 100 --eval-draw-from 50` on MetaDrive's 50
+    /// test maps); default: the --eval-episodes seeds in order.
+    #[arg(long)]
+    pub(crate) eval_draw_from: Option<u64>,
     /// MiniGrid action set: paper (the default) or full.
     #[arg(long)]
     pub(crate) actions: Option<ActionSet>,
@@ -183,6 +188,9 @@ pub(crate) fn config_from(args: &TrainArgs) -> anyhow::Result<TrainConfig> {
     if let Some(v) = args.eval_episodes {
         cfg.eval_episodes = v;
     }
+    if let Some(v) = args.eval_draw_from {
+        cfg.eval_draw_from = Some(v);
+    }
     if let Some(v) = args.max_total_steps {
         cfg.max_total_steps = Some(v);
     }
@@ -226,6 +234,7 @@ pub(crate) fn run_changing_flags(a: &TrainArgs) -> Vec<&'static str> {
         ("--batch-size", a.batch_size.is_some()),
         ("--eval-every", a.eval_every.is_some()),
         ("--eval-episodes", a.eval_episodes.is_some()),
+        ("--eval-draw-from", a.eval_draw_from.is_some()),
         ("--actions", a.actions.is_some()),
         ("--frame-stack", a.frame_stack.is_some()),
         ("--max-total-steps", a.max_total_steps.is_some()),

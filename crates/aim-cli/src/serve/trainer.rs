@@ -280,7 +280,7 @@ impl Trainer {
                     let r = {
                         let cfg = &self.run.session().cfg;
                         let act = self.run.session().actor();
-                        aim_learn::eval::evaluate_with(&mut *self.eval_env, &mut |s| act(s), &cfg.spaces, cfg.eval_episodes, cfg.eval_seed_start)?
+                        aim_learn::eval::evaluate_run(&mut *self.eval_env, &mut |s| act(s), cfg, self.run.session().acc.expert_involved_steps)?
                     };
                     self.run.record_evaluation(r)?;
                     self.last_eval = Some(serde_json::to_value(r).expect("json"));
