@@ -87,6 +87,10 @@ pub struct AimConfig {
     /// samples than at Q^I's last training, n gradient steps (one per new sample), then beta is
     /// recomputed. None (the paper, Alg. 2): `grad_steps` steps after every agent step.
     pub proxy_every: Option<usize>,
+    /// Gradient steps of Q^I after each agent step (and per warm-up step of its initial
+    /// training); None: `grad_steps`, the one count the paper's table gives for every network.
+    /// With `grad_steps` raised to train pi_r more, this keeps Q^I's schedule the paper's.
+    pub proxy_grad_steps: Option<usize>,
 }
 
 /// See [`AimConfig::td_bootstrap`].
@@ -116,6 +120,7 @@ impl Default for AimConfig {
             warmup_bc_steps: None,
             proxy_hidden: None,
             proxy_every: None,
+            proxy_grad_steps: None,
         }
     }
 }
@@ -134,6 +139,9 @@ impl AimConfig {
         }
         if self.warmup_expert_drives && self.warmup_steps.is_none() {
             return Err("`aim.warmup_expert_drives`: needs `aim.warmup_steps` (the expert drives that many steps)".into());
+        }
+        if self.proxy_grad_steps == Some(0) {
+            return Err("`aim.proxy_grad_steps`: must be at least 1".into());
         }
         if self.proxy_every == Some(0) {
             return Err("`aim.proxy_every`: must be at least 1 (B_h samples between Q^I trainings)".into());
@@ -217,7 +225,7 @@ impl Aim {
             l.bc_steps(n as usize);
             l.schedule.trained_at = l.human.len();
         }
-        let n = self.cfg.q_init_steps.unwrap_or(done.steps * l.grad_steps as u64).max(1);
+        let n = self.cfg.q_init_steps.unwrap_or(done.steps * self.cfg.proxy_grad_steps.unwrap_or(l.grad_steps) as u64).max(1);
         let proxy_q = self.proxy_q_steps(l, n as usize);
         self.proxy_schedule.trained_at = l.human.len();
         self.eps = switch_to_agent_threshold(l);
@@ -364,7 +372,7 @@ impl Method for Aim {
         } else {
             // Alg. 2: "Train Q^I with the loss function J" (or, on the authors' schedule,
             // nothing until B_h grows).
-            let proxy_q = if self.cfg.proxy_every.is_some() { None } else { self.proxy_q_steps(l, l.grad_steps) };
+            let proxy_q = if self.cfg.proxy_every.is_some() { None } else { self.proxy_q_steps(l, self.cfg.proxy_grad_steps.unwrap_or(l.grad_steps)) };
             if self.beta.is_infinite() {
                 // No agent step before this one (the expert drove the whole warm-up): beta is
                 // set from the first B_r sample on, or the agent would never ask.
@@ -541,6 +549,23 @@ mod tests {
         assert_eq!(other.proxy_schedule.trained_at, 20);
         let bad = AimConfig { proxy_every: Some(0), ..AimConfig::default() };
         assert!(bad.validate().unwrap_err().contains("proxy_every"));
+    }
+
+    #[test]
+    fn proxy_grad_steps_sets_q_steps_after_an_agent_step_apart_from_grad_steps() {
+        let mut l = learner();
+        l.grad_steps = 3;
+        let cfg = AimConfig { proxy_grad_steps: Some(1), ..AimConfig::default() };
+        cfg.validate().unwrap();
+        let mut aim = Aim::new(MethodKind::Aim, cfg, 0.1, QNet::new(&l.spaces, 1e-4, 3));
+        aim.gate.restore(Phase::RobotGated { takeover: false });
+        aim.beta = 0.0;
+        let (mut by_hand, mut l2) = (Aim::new(MethodKind::Aim, AimConfig::default(), 0.1, QNet::new(&l.spaces, 1e-4, 3)), l.clone());
+        aim.after_step(&mut l, Control { expert_acts: false, expert_involved: false });
+        by_hand.proxy_q_steps(&mut l2, 1);
+        assert_eq!(aim.proxy_q.snapshot().unwrap(), by_hand.proxy_q.snapshot().unwrap(), "one Q^I step, not grad_steps = 3");
+        let bad = AimConfig { proxy_grad_steps: Some(0), ..AimConfig::default() };
+        assert!(bad.validate().unwrap_err().contains("proxy_grad_steps"));
     }
 
     #[test]
