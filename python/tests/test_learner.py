@@ -67,6 +67,21 @@ def test_every_method_through_python_on_the_real_minigrid_is_the_native_run(meth
             aim_iil.Policy(str(tmp_path / "py"), "middle")
 
 
+def test_a_drawn_evaluation_through_python_is_the_native_one(tmp_path):
+    # The authors' evaluation: episodes drawn at random from a pool of seeds; Python draws the
+    # very seeds the native loop does, so both write the same metrics.
+    cfg = dict(TINY, eval_episodes=7, eval_draw_from=4)
+    native = aim_iil.train("bc", ENV, str(tmp_path / "native"), seed=2, budget=120, config=cfg)
+    env = real_env()
+    learner = aim_iil.Learner("bc", str(tmp_path / "py"), env_id=ENV, env=env, seed=2, budget=120, config=cfg)
+    assert sum(k for _, k in learner._l.eval_plan()) == 7
+    assert all(0 <= s < 4 for s, _ in learner._l.eval_plan())
+    driven = learner.learn(env, aim_iil.MiniGridBFS(env), real_env())
+    assert strip(driven) == strip(native)
+    cut = lambda p: [line.rsplit(",", 1)[0] for line in p.read_text().splitlines()]
+    assert cut(tmp_path / "py/metrics.csv") == cut(tmp_path / "native/metrics.csv")
+
+
 def test_aim_through_python_on_the_real_minigrid_reaches_the_native_success(tmp_path):
     # The paper's MiniGrid hyperparameters (batch 200, 32 gradient steps), a budget of 300.
     cfg = {"eval_every": 100, "eval_episodes": 20}
