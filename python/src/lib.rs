@@ -542,8 +542,7 @@ impl Learner {
     /// The episodes of the evaluation due now: `(seed, times)` pairs (`eval_draw_from` draws
     /// them at random; by default each of `eval_episodes` seeds once).
     fn eval_plan(&mut self) -> Vec<(u64, u64)> {
-        let s = self.run().session();
-        aim_learn::eval::eval_plan(&s.cfg, s.acc.expert_involved_steps)
+        self.run().session().eval_plan()
     }
     /// The gate's thresholds now (`aim.beta`, ...), as in metrics.csv.
     fn gate_values(&mut self) -> Vec<(String, Option<f64>)> {

@@ -6,6 +6,7 @@ use aim_envs::rng::{splitmix64, Pcg64};
 
 use crate::agent::{encode_obs, Policy, Spaces};
 use crate::config::Resolved;
+use crate::session::Session;
 
 /// Figures of one evaluation.
 #[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -37,8 +38,7 @@ pub fn evaluate_with(env: &mut dyn Env, act: &mut dyn FnMut(&[f32]) -> Vec<f32>,
 /// [`evaluate_with`], also returning the share of episodes that stalled ([`StallWatch`] with
 /// `stall_steps`).
 pub fn evaluate_with_stalls(env: &mut dyn Env, act: &mut dyn FnMut(&[f32]) -> Vec<f32>, spaces: &Spaces, episodes: u64, seed_start: u64, stall_steps: usize) -> Result<(EvalResult, f64), aim_envs::EnvError> {
-    let seeds: Vec<(u64, u64)> = (seed_start..seed_start + episodes).map(|s| (s, 1)).collect();
-    evaluate_seeds(env, act, spaces, &seeds, stall_steps)
+    evaluate_seeds(env, act, spaces, &in_order(seed_start, episodes), stall_steps)
 }
 
 /// The episodes of a run's evaluation: `(seed, times)`. By default each of `eval_episodes`
@@ -49,7 +49,7 @@ pub fn evaluate_with_stalls(env: &mut dyn Env, act: &mut dyn FnMut(&[f32]) -> Ve
 pub fn eval_plan(cfg: &Resolved, at: u64) -> Vec<(u64, u64)> {
     let (start, episodes) = (cfg.eval_seed_start, cfg.eval_episodes);
     let Some(n) = cfg.eval_draw_from else {
-        return (start..start + episodes).map(|s| (s, 1)).collect();
+        return in_order(start, episodes);
     };
     let mut rng = Pcg64::from_seed(splitmix64(splitmix64(cfg.seed ^ 0xE7A1_D4A3) ^ at));
     let mut times = std::collections::BTreeMap::new();
@@ -59,10 +59,14 @@ pub fn eval_plan(cfg: &Resolved, at: u64) -> Vec<(u64, u64)> {
     times.into_iter().collect()
 }
 
-/// Evaluates the agent as the run's configuration says ([`eval_plan`]), at `at` expert-involved
-/// steps.
-pub fn evaluate_run(env: &mut dyn Env, act: &mut dyn FnMut(&[f32]) -> Vec<f32>, cfg: &Resolved, at: u64) -> Result<EvalResult, aim_envs::EnvError> {
-    evaluate_seeds(env, act, &cfg.spaces, &eval_plan(cfg, at), STALL_STEPS).map(|(r, _)| r)
+/// Each of `episodes` seeds from `start` once.
+fn in_order(start: u64, episodes: u64) -> Vec<(u64, u64)> {
+    (start..start + episodes).map(|s| (s, 1)).collect()
+}
+
+/// Evaluates the agent on the evaluation due now in `session` ([`Session::eval_plan`]).
+pub fn evaluate_run(env: &mut dyn Env, act: &mut dyn FnMut(&[f32]) -> Vec<f32>, session: &Session) -> Result<EvalResult, aim_envs::EnvError> {
+    evaluate_seeds(env, act, &session.cfg.spaces, &session.eval_plan(), STALL_STEPS).map(|(r, _)| r)
 }
 
 /// Runs one episode per `(seed, times)` and counts it `times` times: a seeded reset and a

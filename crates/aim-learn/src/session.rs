@@ -100,6 +100,12 @@ impl Session {
         self.acc.expert_involved_steps >= self.next_eval
     }
 
+    /// The episodes of the evaluation due now ([`crate::eval::eval_plan`] at the expert-involved
+    /// steps so far).
+    pub fn eval_plan(&self) -> Vec<(u64, u64)> {
+        crate::eval::eval_plan(&self.cfg, self.acc.expert_involved_steps)
+    }
+
     /// The seed of the next training episode.
     pub fn next_episode_seed(&self) -> u64 {
         self.cfg.train_seed(self.acc.episodes)
@@ -684,7 +690,7 @@ mod tests {
             if run.evaluation_due() {
                 let e = {
                     let act = run.session().actor();
-                    crate::eval::evaluate_run(&mut *eval_env, &mut |s| act(s), &r, run.session().acc.expert_involved_steps)?
+                    crate::eval::evaluate_run(&mut *eval_env, &mut |s| act(s), run.session())?
                 };
                 run.record_evaluation(e)?;
             }

@@ -232,9 +232,8 @@ impl Run {
     /// the weights before writing anything).
     fn evaluate(&mut self, dir: &Path, wall_s: f64) -> Result<(), TrainError> {
         let r = {
-            let cfg = &self.session.cfg;
             let act = self.session.actor();
-            crate::eval::evaluate_run(&mut *self.eval_env, &mut |s| act(s), cfg, self.session.acc.expert_involved_steps)?
+            crate::eval::evaluate_run(&mut *self.eval_env, &mut |s| act(s), &self.session)?
         };
         self.session.record_evaluation(dir, r, wall_s)
     }

@@ -278,9 +278,8 @@ impl Trainer {
                     self.state = "evaluating";
                     self.publish_status(None);
                     let r = {
-                        let cfg = &self.run.session().cfg;
                         let act = self.run.session().actor();
-                        aim_learn::eval::evaluate_run(&mut *self.eval_env, &mut |s| act(s), cfg, self.run.session().acc.expert_involved_steps)?
+                        aim_learn::eval::evaluate_run(&mut *self.eval_env, &mut |s| act(s), self.run.session())?
                     };
                     self.run.record_evaluation(r)?;
                     self.last_eval = Some(serde_json::to_value(r).expect("json"));

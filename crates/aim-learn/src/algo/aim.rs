@@ -225,7 +225,7 @@ impl Aim {
             l.bc_steps(n as usize);
             l.schedule.trained_at = l.human.len();
         }
-        let n = self.cfg.q_init_steps.unwrap_or(done.steps * self.cfg.proxy_grad_steps.unwrap_or(l.grad_steps) as u64).max(1);
+        let n = self.cfg.q_init_steps.unwrap_or(done.steps * self.proxy_grad_steps(l) as u64).max(1);
         let proxy_q = self.proxy_q_steps(l, n as usize);
         self.proxy_schedule.trained_at = l.human.len();
         self.eps = switch_to_agent_threshold(l);
@@ -241,6 +241,11 @@ impl Aim {
     fn proxy_q_steps(&mut self, l: &mut Learner, n: usize) -> Option<f32> {
         let total: f32 = (0..n).map(|_| self.proxy_q_step(l)).sum();
         (n > 0).then(|| total / n as f32)
+    }
+
+    /// Q^I's gradient steps per agent step: `aim.proxy_grad_steps`, else `grad_steps`.
+    fn proxy_grad_steps(&self, l: &Learner) -> usize {
+        self.cfg.proxy_grad_steps.unwrap_or(l.grad_steps)
     }
 
     /// With `proxy_every` = n (the authors' schedule): once B_h holds n samples more than at
@@ -372,7 +377,7 @@ impl Method for Aim {
         } else {
             // Alg. 2: "Train Q^I with the loss function J" (or, on the authors' schedule,
             // nothing until B_h grows).
-            let proxy_q = if self.cfg.proxy_every.is_some() { None } else { self.proxy_q_steps(l, self.cfg.proxy_grad_steps.unwrap_or(l.grad_steps)) };
+            let proxy_q = if self.cfg.proxy_every.is_some() { None } else { self.proxy_q_steps(l, self.proxy_grad_steps(l)) };
             if self.beta.is_infinite() {
                 // No agent step before this one (the expert drove the whole warm-up): beta is
                 // set from the first B_r sample on, or the agent would never ask.
