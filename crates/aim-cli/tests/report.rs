@@ -75,6 +75,24 @@ fn a_tiny_sweeps_report_has_every_figure_and_lists_a_failed_run() {
     assert!(md.contains("hg-dagger__MetaDrive-Toy-v0__1: failed"), "{md}");
     assert!(md.contains("aim sweep --env MetaDrive-Toy-v0 --methods aim,thrifty-dagger,hg-dagger"), "{md}");
     assert!(html.contains("<table>") && html.contains("<td>thrifty-dagger</td>"), "the sweep's table in the HTML");
+    // Where the budget went: a row per logged run, its expert-involved steps those of its summary,
+    // split into warm-up, takeover and watched steps.
+    let budget = md.split("## Where the expert-involved budget went").nth(1).expect("the budget table").split("\n## ").next().unwrap();
+    assert!(html.contains("<h2>Where the expert-involved budget went</h2>"), "and in the HTML");
+    for (method, seed) in [("aim", 0), ("aim", 1), ("thrifty-dagger", 0), ("thrifty-dagger", 1), ("hg-dagger", 0)] {
+        let row = budget.lines().find(|l| l.starts_with(&format!("| {method} | {seed} |"))).unwrap_or_else(|| panic!("no budget row for {method} {seed}: {budget}"));
+        let f: Vec<u64> = row.split('|').map(str::trim).skip(4).filter(|c| !c.is_empty()).map(|c| c.parse().unwrap()).collect();
+        let summary: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(sweep.join(format!("{method}__MetaDrive-Toy-v0__{seed}/summary.json"))).unwrap()).unwrap();
+        assert_eq!(f[0], summary["expert_involved_steps"].as_u64().unwrap(), "{row}");
+        assert_eq!(f[0], f[1] + f[2] + f[3], "warm-up + takeover + watched: {row}");
+        // HG-DAgger has no warm-up and watches every step it does not act on.
+        if method == "hg-dagger" {
+            assert!(f[1] == 0 && f[3] > 0, "{row}");
+        } else {
+            assert!(f[1] > 0 && f[3] == 0, "{row}");
+        }
+    }
+    assert!(!budget.contains("| hg-dagger | 1 |"), "the failed run is left out: {budget}");
 }
 
 #[test]
@@ -93,6 +111,7 @@ fn a_run_without_step_logs_gets_the_metrics_figures_and_is_told_how_to_log() {
     let md = std::fs::read_to_string(out.join("report.md")).unwrap();
     assert!(md.contains("Figures not drawn") && md.contains("aim train --log-steps"), "{md}");
     assert!(md.contains("| bc | 0 |"), "{md}");
+    assert!(!md.contains("Where the expert-involved budget went"), "no step log, no budget table: {md}");
 }
 
 #[test]

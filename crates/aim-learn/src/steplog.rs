@@ -413,6 +413,67 @@ pub fn deviation_ratio(rows: &[StepRecord], window: usize, discrete: bool, eps: 
         .collect()
 }
 
+/// Where a run's expert-involved budget went, from its step log ([`budget_use`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct BudgetUse {
+    /// Expert-involved steps of the run.
+    pub involved: u64,
+    /// Of them, during the warm-up (the expert watching or driving).
+    pub warm_up: u64,
+    /// After the warm-up, steps the expert acted on (takeovers).
+    pub takeover: u64,
+    /// After the warm-up, steps the expert watched while the agent acted (human-gated methods).
+    pub watched: u64,
+    /// Expert-involved steps after the warm-up spent standing still: from the step where the
+    /// agent has stood still for `stall_steps` steps in a row until it moves or the episode ends
+    /// (a car pushed against an obstacle, a MiniGrid agent turning on one cell).
+    pub stalled: u64,
+    /// Takeovers after the warm-up (runs of consecutive expert steps), and the longest.
+    pub takeovers: u64,
+    pub longest_takeover: u64,
+}
+
+/// MetaDrive: moving under 1 km/h is standing (one step is 0.1 s, so 1 km/h is 2.8 cm a step).
+const STANDING_M_PER_STEP: f64 = 1.0 / 3.6 * 0.1;
+
+/// The breakdown of the budget of `rows` (see [`BudgetUse`]); `grid`: MiniGrid poses (cells),
+/// where standing is staying on one cell. Needs the poses of the log for `stalled` (0 without).
+pub fn budget_use(rows: &[StepRecord], grid: bool, stall_steps: usize) -> BudgetUse {
+    let mut u = BudgetUse::default();
+    let (mut still, mut run) = (0usize, 0u64);
+    for (i, r) in rows.iter().enumerate() {
+        // Standing: this step's pose (before the step) is the previous step's, in one episode.
+        let prev = i.checked_sub(1).map(|j| &rows[j]).filter(|p| p.episode == r.episode);
+        let standing = match (prev.and_then(|p| p.pose), r.pose) {
+            (Some(a), Some(b)) if grid => (a.0, a.1) == (b.0, b.1),
+            (Some(a), Some(b)) => (a.0 - b.0).hypot(a.1 - b.1) < STANDING_M_PER_STEP,
+            _ => false,
+        };
+        still = if standing { still + 1 } else { 0 };
+        let expert = r.actor == Actor::Expert;
+        if r.involved {
+            u.involved += 1;
+            if r.warm_up {
+                u.warm_up += 1;
+            } else {
+                if expert {
+                    u.takeover += 1;
+                } else {
+                    u.watched += 1;
+                }
+                u.stalled += (still >= stall_steps) as u64;
+            }
+        }
+        let in_takeover = expert && !r.warm_up;
+        run = if in_takeover && prev.is_some_and(|p| p.actor == Actor::Expert && !p.warm_up) { run + 1 } else { in_takeover as u64 };
+        if in_takeover && run == 1 {
+            u.takeovers += 1;
+        }
+        u.longest_takeover = u.longest_takeover.max(run);
+    }
+    u
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -437,6 +498,33 @@ mod tests {
             a_r: vec![a_r, 0.0],
             a_h: vec![a_h, 0.0],
         }
+    }
+
+    #[test]
+    fn budget_use_by_hand() {
+        // MetaDrive poses; steps 1-3 warm-up (the expert drives 1-2, watches 3); then the
+        // agent drives 4-5, the expert takes over 6-11 with the car stuck from step 7 (pose as
+        // step 6), the agent 12, the expert 13 (a second takeover); a new episode at 14 (the
+        // expert, same pose as 13: not standing, since it is a new episode).
+        let mut rows: Vec<StepRecord> = (1..=14).map(|s| rec(s, [1, 2, 6, 7, 8, 9, 10, 11, 13, 14].contains(&s), 0.0, 0.0)).collect();
+        for r in &mut rows {
+            let s = r.step;
+            r.warm_up = s <= 3;
+            r.involved = r.actor == Actor::Expert || s == 3;
+            r.episode = (s >= 14) as u64;
+            let x = if (7..=11).contains(&s) { 6.0 } else if s >= 13 { 13.0 } else { s as f64 };
+            r.pose = Some((x, 0.0, 0.0));
+        }
+        let u = budget_use(&rows, false, 3);
+        assert_eq!(u, BudgetUse { involved: 11, warm_up: 3, takeover: 8, watched: 0, stalled: 3, takeovers: 3, longest_takeover: 6 });
+        // Step 7 is the first standing step: with stall_steps 3, steps 9-11 count as stalled.
+        assert_eq!(budget_use(&rows, false, 1).stalled, 5);
+        // A grid agent: standing is one cell; moving 1 cell a step is moving.
+        let g = budget_use(&rows, true, 3);
+        assert_eq!((g.stalled, g.takeover), (3, 8));
+        // Without poses nothing counts as standing.
+        rows.iter_mut().for_each(|r| r.pose = None);
+        assert_eq!(budget_use(&rows, false, 1).stalled, 0);
     }
 
     #[test]

@@ -6,7 +6,9 @@
 //! - windowed intervention rate, deviation ratio, AIM's gate (Q^I and beta), the uncertainty
 //!   trace, the intervention map: the per-step logs (`steps.csv.gz`, `aim train --log-steps`,
 //!   on by default in sweeps). Runs without them get the metrics figures, and the report says
-//!   which figures are missing and how to get them.
+//!   which figures are missing and how to get them;
+//! - where the expert-involved budget went (warm-up, takeovers, standing still), a table in
+//!   `report.md`: the per-step logs.
 
 pub mod plot;
 
@@ -15,6 +17,7 @@ use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
 use aim_learn::steplog::{self, Actor, StepLog, StepRecord, Takeover};
+use aim_learn::eval::STALL_STEPS;
 use aim_learn::train::{Summary, TrainConfig};
 use anyhow::Context;
 use base64::Engine as _;
@@ -745,6 +748,10 @@ pub fn write(src: &Source, out: &Path, opts: &Options) -> anyhow::Result<Vec<Pat
     md.push_str("## Results\n\n");
     md.push_str(&summary_md);
     md.push('\n');
+    let budget_md = budget_table(src);
+    if let Some(b) = &budget_md {
+        md.push_str(&format!("\n## {BUDGET_TITLE}\n\n{b}"));
+    }
     if !src.excluded.is_empty() {
         md.push_str(&format!("\n**Runs left out of every figure ({}):**\n\n", src.excluded.len()));
         for (n, w) in &src.excluded {
@@ -775,6 +782,9 @@ pub fn write(src: &Source, out: &Path, opts: &Options) -> anyhow::Result<Vec<Pat
     }
     html.push_str("</pre>\n<h2>Results</h2>\n");
     html.push_str(&md_block_to_html(&summary_md));
+    if let Some(b) = &budget_md {
+        write!(html, "<h2>{BUDGET_TITLE}</h2>\n{}", md_block_to_html(b)).unwrap();
+    }
     if !src.excluded.is_empty() {
         write!(html, "<p class=\"note\"><b>Runs left out of every figure ({}):</b></p><ul>", src.excluded.len()).unwrap();
         for (n, w) in &src.excluded {
@@ -809,6 +819,31 @@ pub fn write(src: &Source, out: &Path, opts: &Options) -> anyhow::Result<Vec<Pat
     written.push(mdp);
     written.push(htp);
     Ok(written)
+}
+
+const BUDGET_TITLE: &str = "Where the expert-involved budget went";
+
+/// Per run with a step log, where its expert-involved steps went ([`steplog::budget_use`]):
+/// the warm-up, takeovers, watching the agent, and how many were spent standing still for
+/// [`STALL_STEPS`]+ steps (a simulated human pushing a stuck car wastes the budget); None
+/// without a logged run.
+fn budget_table(src: &Source) -> Option<String> {
+    let mut t = format!(
+        "Expert-involved steps per run, from the step logs. Standing still: after the warm-up, the agent had not moved (MetaDrive: under 1 km/h; MiniGrid: one cell) for {STALL_STEPS} steps or more.\n\n\
+         | method | seed | best success | expert-involved | warm-up | takeover steps | watched | standing still | takeovers | longest takeover |\n|---|---|---|---|---|---|---|---|---|---|\n"
+    );
+    let mut any = false;
+    for r in &src.runs {
+        let Some(log) = &r.steps else { continue };
+        any = true;
+        let u = steplog::budget_use(&log.rows, !is_drive(&r.env), STALL_STEPS);
+        let best = r.metrics.col("success_rate").into_iter().flatten().fold(f64::NAN, f64::max);
+        t.push_str(&format!(
+            "| {} | {} | {best:.2} | {} | {} | {} | {} | {} | {} | {} |\n",
+            r.method, r.seed, u.involved, u.warm_up, u.takeover, u.watched, u.stalled, u.takeovers, u.longest_takeover
+        ));
+    }
+    any.then_some(t)
 }
 
 /// The figures of single runs as a table (a sweep has its own `table.md`).
