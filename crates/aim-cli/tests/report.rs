@@ -93,6 +93,22 @@ fn a_tiny_sweeps_report_has_every_figure_and_lists_a_failed_run() {
         }
     }
     assert!(!budget.contains("| hg-dagger | 1 |"), "the failed run is left out: {budget}");
+    assert!(md.contains("Success per run: ") && md.contains("(after its warm-up)"), "{md}");
+
+    // Data quality over chosen sizes, counting from the first expert sample (warm-up included):
+    // AIM's warm-up samples make a size of all of B_h trainable.
+    let run = sweep.join("aim__MetaDrive-Toy-v0__0");
+    let summary: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(run.join("summary.json")).unwrap()).unwrap();
+    let all = summary["expert_data"].as_u64().unwrap();
+    let out2 = tmp.path().join("report2");
+    let sizes = format!("3,{all}");
+    let o = aim(&["report", run.to_str().unwrap(), "--out", out2.to_str().unwrap(), "--data-quality", "--bc-steps", "5", "--episodes", "1", "--data-sizes", &sizes, "--data-with-warm-up"]);
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    let md2 = std::fs::read_to_string(out2.join("report.md")).unwrap();
+    assert!(md2.contains(&format!("--data-sizes {sizes} --data-with-warm-up")), "the command is in the report: {md2}");
+    assert!(md2.contains("aim 0: T 3 ") && md2.contains(&format!("T {all} ")) && md2.contains("warm-up included"), "{md2}");
+    let o = aim(&["report", run.to_str().unwrap(), "--out", out2.to_str().unwrap(), "--data-quality", "--data-sizes", "0,5"]);
+    assert!(!o.status.success() && text(&o.stderr).contains("--data-sizes"), "a size of 0 is refused: {}", text(&o.stderr));
 }
 
 #[test]

@@ -50,10 +50,11 @@ impl RunData {
 
 /// Data quality: for each size T, pi_r trained from scratch by BC (`grad_steps` Adam steps on
 /// minibatches of the run's batch size) on the first T expert samples the run collected after its
-/// warm-up, then evaluated alone on `episodes` of the run's evaluation episodes. Sizes above
-/// what the run collected are skipped. Returns (T, success rate, mean return).
-pub fn data_quality(run: &RunData, sizes: &[usize], grad_steps: usize, episodes: u64) -> Result<Vec<(usize, f64, f64)>, TrainError> {
-    let rows = run.expert_rows_after_warm_up();
+/// warm-up (`with_warm_up`: counting from the run's first, warm-up included), then evaluated
+/// alone on `episodes` of the run's evaluation episodes. Sizes above what the run collected are
+/// skipped. Returns (T, success rate, mean return).
+pub fn data_quality(run: &RunData, sizes: &[usize], grad_steps: usize, episodes: u64, with_warm_up: bool) -> Result<Vec<(usize, f64, f64)>, TrainError> {
+    let rows: Vec<usize> = if with_warm_up { (0..run.human.len()).collect() } else { run.expert_rows_after_warm_up() };
     let cfg = &run.cfg;
     let mut env = aim_envs::make_with(cfg.env_id(), &cfg.eval_env)?;
     let mut out = Vec::new();
@@ -164,9 +165,14 @@ mod tests {
         let warm = run.control_log.iter().filter(|&&c| c & 5 == 5).count();
         assert_eq!(rows.len(), run.human.len() - warm);
         assert!(rows.windows(2).all(|w| w[0] < w[1]));
-        let q = data_quality(&run, &[5, 10, 1_000_000], 4, 2).unwrap();
+        let q = data_quality(&run, &[5, 10, 1_000_000], 4, 2, false).unwrap();
         assert_eq!(q.iter().map(|x| x.0).collect::<Vec<_>>(), if rows.len() >= 10 { vec![5, 10] } else { vec![5] });
         assert!(q.iter().all(|x| (0.0..=1.0).contains(&x.1)));
+        // With the warm-up, all of B_h: a size between the two counts is trained only then.
+        assert!(warm > 0);
+        let all = run.human.len();
+        assert_eq!(data_quality(&run, &[all], 4, 2, false).unwrap().len(), 0);
+        assert_eq!(data_quality(&run, &[all], 4, 2, true).unwrap().iter().map(|x| x.0).collect::<Vec<_>>(), vec![all]);
         let p = proxy_value(&run, 4, 5);
         assert!(!p.is_empty() && p.len() <= 4);
         assert_eq!(p.last().unwrap().0, s.total_steps);

@@ -12,13 +12,20 @@ pub struct Args {
     /// Where the figures and the report go (default: DIR/report).
     #[arg(long)]
     out: Option<PathBuf>,
-    /// Also train, for each run, BC from scratch on its first T expert samples (T up to 2,000)
+    /// Also train, for each run, BC from scratch on its first T expert samples (--data-sizes)
     /// and evaluate it: the data-quality figure (minutes per run).
     #[arg(long)]
     data_quality: bool,
     /// Adam steps of each BC training of --data-quality.
     #[arg(long, default_value_t = 3000, value_parser = clap::value_parser!(u64).range(1..=1_000_000))]
     bc_steps: u64,
+    /// Sizes T of --data-quality, comma-separated (default 50,125,250,500,1000,2000).
+    #[arg(long, value_delimiter = ',', value_parser = clap::value_parser!(u64).range(1..))]
+    data_sizes: Vec<u64>,
+    /// Count --data-quality's T samples from the run's first expert sample, warm-up included
+    /// (default: from the first after the warm-up).
+    #[arg(long)]
+    data_with_warm_up: bool,
     /// Evaluation episodes of each BC policy of --data-quality (default: the run's).
     #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
     episodes: Option<u64>,
@@ -37,7 +44,16 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     for (name, why) in &src.excluded {
         eprintln!("left out: {name}: {why}");
     }
-    let opts = crate::report::Options { data_quality: args.data_quality, proxy_value: args.proxy_value, bc_steps: args.bc_steps as usize, episodes: args.episodes, proxy_steps: args.proxy_steps as usize };
+    let data_sizes = if args.data_sizes.is_empty() { crate::report::DATA_SIZES.to_vec() } else { args.data_sizes.iter().map(|&t| t as usize).collect() };
+    let opts = crate::report::Options {
+        data_quality: args.data_quality,
+        proxy_value: args.proxy_value,
+        bc_steps: args.bc_steps as usize,
+        episodes: args.episodes,
+        proxy_steps: args.proxy_steps as usize,
+        data_sizes,
+        data_with_warm_up: args.data_with_warm_up,
+    };
     let written = crate::report::write(&src, &out, &opts)?;
     for p in &written {
         println!("{}", p.display());

@@ -507,7 +507,7 @@ fn intervention_map(src: &Source) -> anyhow::Result<Option<Figure>> {
 }
 
 /// What `aim report` trains besides drawing (both off by default).
-#[derive(Debug, Clone, Copy, Default)]
+#[derive(Debug, Clone)]
 pub struct Options {
     /// BC from scratch on the first T expert samples of each run ([`aim_learn::analysis::data_quality`]).
     pub data_quality: bool,
@@ -519,6 +519,10 @@ pub struct Options {
     pub episodes: Option<u64>,
     /// Adam steps of each proxy-value fit.
     pub proxy_steps: usize,
+    /// Sizes T of the data-quality figure (default [`DATA_SIZES`]).
+    pub data_sizes: Vec<usize>,
+    /// Count the data-quality samples from the run's first, warm-up included.
+    pub data_with_warm_up: bool,
 }
 
 /// Sizes T of the data-quality figure.
@@ -529,18 +533,22 @@ const PROXY_POINTS: usize = 10;
 /// BC from scratch on each run's first T expert samples.
 fn data_quality(src: &Source, env: &str, n_seeds: &str, opts: &Options) -> anyhow::Result<Figure> {
     use rayon::prelude::*;
-    let results: Vec<anyhow::Result<(String, Vec<(usize, f64, f64)>)>> = src
+    type RunQuality = (String, (String, Vec<(usize, f64, f64)>));
+    let results: Vec<anyhow::Result<RunQuality>> = src
         .runs
         .par_iter()
         .map(|r| {
             let data = aim_learn::analysis::load(&r.dir).with_context(|| format!("`{}`", r.dir.display()))?;
             let episodes = opts.episodes.unwrap_or(data.cfg.eval_episodes);
-            let q = aim_learn::analysis::data_quality(&data, &DATA_SIZES, opts.bc_steps, episodes).with_context(|| format!("`{}`", r.dir.display()))?;
-            Ok((r.method.clone(), q))
+            let q = aim_learn::analysis::data_quality(&data, &opts.data_sizes, opts.bc_steps, episodes, opts.data_with_warm_up).with_context(|| format!("`{}`", r.dir.display()))?;
+            Ok((format!("{} {}", r.method, r.seed), (r.method.clone(), q)))
         })
         .collect();
-    let by = group(results.into_iter().collect::<anyhow::Result<Vec<_>>>()?.into_iter().map(|(m, q)| (m, q.iter().map(|x| (x.0 as f64, x.1)).collect::<Vec<(f64, f64)>>())));
-    let mut p = Panel { title: "BC from scratch on each method's first T expert samples".into(), x_label: "expert samples T (after the warm-up)".into(), y_label: "success rate".into(), y_range: Some((0.0, 1.0)), no_legend: true, ..Panel::default() };
+    let results = results.into_iter().collect::<anyhow::Result<Vec<_>>>()?;
+    let per_run: Vec<String> = results.iter().map(|(run, (_, q))| format!("{run}: {}", q.iter().map(|x| format!("T {} {:.2}", x.0, x.1)).collect::<Vec<_>>().join(", "))).collect();
+    let by = group(results.into_iter().map(|(_, (m, q))| (m, q.iter().map(|x| (x.0 as f64, x.1)).collect::<Vec<(f64, f64)>>())));
+    let from = if opts.data_with_warm_up { "warm-up included" } else { "after the warm-up" };
+    let mut p = Panel { title: "BC from scratch on each method's first T expert samples".into(), x_label: format!("expert samples T ({from})"), y_label: "success rate".into(), y_range: Some((0.0, 1.0)), no_legend: true, ..Panel::default() };
     for (m, curves) in &by {
         // Mean over the seeds that collected T samples (no carrying forward here).
         let mut xs: Vec<f64> = curves.iter().flatten().map(|p| p.0).collect();
@@ -558,8 +566,11 @@ fn data_quality(src: &Source, env: &str, n_seeds: &str, opts: &Options) -> anyho
     let groups = by_method(&src.runs);
     let png = plot::panels_png(&format!("{env}: quality of the expert data each method asked for ({n_seeds})"), &[p], 1, (1300, 600), &legend(&groups))?;
     let caption = format!(
-        "A fresh policy trained by BC ({} Adam steps, the run's minibatch size and learning rate) on the first T expert-labelled samples each run collected after its warm-up, for T in {:?}, then evaluated alone on the run's evaluation episodes. A method's line stops at the most samples its runs collected; a point is the mean over the seeds that reached it.",
-        opts.bc_steps, DATA_SIZES
+        "A fresh policy trained by BC ({} Adam steps, the run's minibatch size and learning rate) on the first T expert-labelled samples each run collected ({}), for T in {:?}, then evaluated alone on the run's evaluation episodes. A method's line stops at the most samples its runs collected; a point is the mean over the seeds that reached it. Success per run: {}.",
+        opts.bc_steps,
+        if opts.data_with_warm_up { "counting from the first, warm-up included" } else { "after its warm-up" },
+        opts.data_sizes,
+        per_run.join("; ")
     );
     Ok(Figure { file: "data_quality.png".into(), title: "Data quality".into(), caption, png })
 }
@@ -730,7 +741,12 @@ pub fn write(src: &Source, out: &Path, opts: &Options) -> anyhow::Result<Vec<Pat
         src.dir.display(),
         out.display(),
         if opts.proxy_value { format!(" --proxy-value --proxy-steps {}", opts.proxy_steps) } else { String::new() },
-        if opts.data_quality { format!(" --data-quality --bc-steps {}", opts.bc_steps) } else { String::new() }
+        if opts.data_quality {
+            let sizes = opts.data_sizes.iter().map(|t| t.to_string()).collect::<Vec<_>>().join(",");
+            format!(" --data-quality --bc-steps {} --data-sizes {sizes}{}", opts.bc_steps, if opts.data_with_warm_up { " --data-with-warm-up" } else { "" })
+        } else {
+            String::new()
+        }
     );
 
     let mut md = format!("# {title}\n\n");
