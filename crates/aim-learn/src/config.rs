@@ -81,6 +81,14 @@ pub struct TrainConfig {
     /// them (MiniGrid AIM: 0.4K expert data, 4.4K total steps): a total-step horizon is implied.
     #[serde(default)]
     pub max_total_steps: Option<u64>,
+    /// The simulated human ends a training episode they are driving once the agent has stood
+    /// still for this many steps in a row (standing as in the stall rate: MetaDrive under 1
+    /// km/h, MiniGrid on one cell); the episode is truncated there, not terminated. A car
+    /// pushed against an obstacle stays there (crashes do not end a MetaDrive episode), and the
+    /// rest of its episode would spend the budget on nothing. Unset: never (the paper). Only
+    /// the simulated human of `aim train` and `aim sweep` does this.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub stall_reset: Option<u64>,
     /// The simulated human's eps in f(a_r, a_h) for continuous actions (discrete: unused).
     #[serde(default = "default_expert_eps")]
     pub expert_eps: f64,
@@ -308,6 +316,15 @@ impl TrainConfig {
         if c.seed >= TRAIN_SEED_STRIDE {
             return Err(bad("seed", format!("{} is too large: seeds must be below {TRAIN_SEED_STRIDE}", c.seed)));
         }
+        if c.stall_reset.is_some() && expert.starts_with(EXTERNAL_EXPERT) {
+            return Err(bad("stall_reset", format!("the simulated human of `aim train` ends stuck episodes; `{expert}` answers from outside (Python, `aim serve`) and ends its episodes itself")));
+        }
+        if c.stall_reset == Some(0) {
+            return Err(bad("stall_reset", "must be at least 1 (steps standing still before the simulated human ends the episode)"));
+        }
+        if c.stall_reset.is_some_and(|n| n > big) {
+            return Err(bad("stall_reset", format!("is too large: at most {big}")));
+        }
         if c.eval_draw_from == Some(0) {
             return Err(bad("eval_draw_from", "must be at least 1 (the number of evaluation seeds drawn from)"));
         }
@@ -359,6 +376,7 @@ impl TrainConfig {
             eval_seed_start: c.eval_seed_start,
             eval_draw_from: c.eval_draw_from,
             max_total_steps,
+            stall_reset: c.stall_reset,
             save_every: c.save_every,
             log_steps: c.log_steps,
             expert,
@@ -394,6 +412,8 @@ pub struct Resolved {
     /// Evaluation episodes drawn at random from this many seeds ([`crate::eval::eval_plan`]).
     pub eval_draw_from: Option<u64>,
     pub max_total_steps: u64,
+    /// The simulated human ends an episode it drives after this many steps standing still.
+    pub stall_reset: Option<u64>,
     /// Save the state every this many environment steps too (0: never mid-episode).
     pub save_every: u64,
     /// Write the per-step log ([`crate::steplog`]).

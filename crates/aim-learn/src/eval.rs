@@ -137,6 +137,11 @@ impl StallWatch {
         self.stalled |= self.still >= self.limit && !info.success;
     }
 
+    /// Steps the agent has stood still in a row, up to the last observed step.
+    pub fn standing_for(&self) -> usize {
+        self.still
+    }
+
     /// Whether the episode has stalled so far.
     pub fn stalled(&self) -> bool {
         self.stalled

@@ -17,7 +17,8 @@
 //!   switch-to-human threshold; `uncertainty`: the ensemble's Var(a_r) minus its threshold
 //!   (Ensemble-DAgger: chi; Thrifty-DAgger: its novelty threshold), empty elsewhere;
 //! - `reward`, `cost`; `event`: how the episode ended on its last step (`success`, `crash`,
-//!   `out_of_road`, `timeout`, `terminated`), else empty;
+//!   `out_of_road`, `timeout`, `terminated`; `stall_reset` where the simulated human ended a
+//!   stuck episode, `stall_reset` in the configuration), else empty;
 //! - `x`, `y`, `heading`: where the agent was when a_r and a_h were asked for (before the step):
 //!   MetaDrive's ego position (m) and heading (rad); MiniGrid's agent cell and direction (0 east,
 //!   1 south, 2 west, 3 north);
@@ -68,6 +69,8 @@ pub enum Event {
     Timeout,
     /// Any other termination.
     Terminated,
+    /// The simulated human ended the episode: the agent stood still too long (`stall_reset`).
+    StallReset,
 }
 
 impl Event {
@@ -102,6 +105,7 @@ impl Event {
             Event::OutOfRoad => "out_of_road",
             Event::Timeout => "timeout",
             Event::Terminated => "terminated",
+            Event::StallReset => "stall_reset",
         }
     }
 
@@ -113,6 +117,7 @@ impl Event {
             "out_of_road" => Event::OutOfRoad,
             "timeout" => Event::Timeout,
             "terminated" => Event::Terminated,
+            "stall_reset" => Event::StallReset,
             _ => return None,
         })
     }

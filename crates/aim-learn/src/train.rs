@@ -31,7 +31,7 @@ use crate::agent::{encode_obs, Policy};
 use crate::buffer::{Buffer, Transition};
 pub use crate::config::{Resolved, TrainConfig, TRAIN_SEED_STRIDE};
 pub use crate::error::TrainError;
-use crate::eval::{evaluate_with, EvalResult};
+use crate::eval::{evaluate_with, EvalResult, StallWatch};
 pub use crate::metrics::{CheckpointFigures, MetricsRow, Summary};
 pub use crate::session::Session;
 use crate::state::{self, EpisodeProgress};
@@ -59,6 +59,8 @@ pub struct Run {
     /// state saved mid-episode).
     episode_actions: Vec<Vec<f32>>,
     episode_evaluated: bool,
+    /// How long the agent has stood still in the current episode (`stall_reset`).
+    stall: StallWatch,
 }
 
 impl std::ops::Deref for Run {
@@ -84,17 +86,18 @@ impl Run {
         let env = aim_envs::make_with(cfg.env_id(), &cfg.train_env)?;
         let eval_env = aim_envs::make_with(cfg.env_id(), &cfg.eval_env)?;
         let expert = crate::neural_expert::make_expert(&*env, &cfg.expert, cfg.seed)?;
-        Ok(Self { session: Session::new(cfg), env, eval_env, expert, episode_actions: Vec::new(), episode_evaluated: false })
+        Ok(Self { session: Session::new(cfg), env, eval_env, expert, episode_actions: Vec::new(), episode_evaluated: false, stall: StallWatch::new(usize::MAX) })
     }
 
-    /// Rebuilds the environment and the expert in the middle of the episode a state was saved
-    /// in: reset from the episode's seed, then its actions, the expert asked at every step as
-    /// the loop asks it.
+    /// Rebuilds the environment, the expert and the stall watch in the middle of the episode a
+    /// state was saved in: reset from the episode's seed, then its actions, the expert asked at
+    /// every step as the loop asks it.
     fn replay_episode(&mut self, seed: u64) -> Result<Observation, TrainError> {
         let (mut obs, _) = self.env.reset(Some(seed));
         for a in &self.episode_actions {
             self.expert.act(&*self.env, &obs)?;
             let step = self.env.step(&self.session.learner.spaces.to_action(a))?;
+            self.stall.observe(&step.info);
             if step.done() {
                 return Err(TrainError::Run("the saved episode ends before its last saved action: the state does not fit this environment".into()));
             }
@@ -113,6 +116,7 @@ impl Run {
         while !self.session.done() {
             // One episode (or the rest of one, resumed from a state saved in its middle).
             let seed = self.session.next_episode_seed();
+            self.stall = StallWatch::new(usize::MAX);
             let (mut obs, mut evaluated) = if self.episode_actions.is_empty() {
                 (self.env.reset(Some(seed)).0, false)
             } else {
@@ -137,6 +141,10 @@ impl Run {
                 let a = if control.expert_acts { &a_h } else { &a_r };
                 let step = self.env.step(&self.session.learner.spaces.to_action(a))?;
                 self.episode_actions.push(a.clone());
+                // `stall_reset`: the simulated human, driving a car that has stood still too
+                // long, ends the episode (truncated: the transition still bootstraps).
+                self.stall.observe(&step.info);
+                let stall_reset = !step.done() && control.expert_acts && self.session.cfg.stall_reset.is_some_and(|n| self.stall.standing_for() as u64 >= n);
                 let s_next = encode_obs(&step.obs);
                 let t = Transition { obs: s, action: a.clone(), next_obs: s_next.clone(), terminated: step.terminated, agent_action: a_r.clone() };
                 // Control went back to the agent: the previous step of this episode was the
@@ -159,7 +167,7 @@ impl Run {
                         uncertainty: v.uncertainty,
                         reward: step.reward,
                         cost: step.info.cost,
-                        event: Event::of(&step),
+                        event: if stall_reset { Event::StallReset } else { Event::of(&step) },
                         pose,
                         a_r: a_r.clone(),
                         a_h: a_h.clone(),
@@ -175,7 +183,7 @@ impl Run {
                 if !go_on {
                     return Err(TrainError::Interrupted);
                 }
-                if step.done() {
+                if step.done() || stall_reset {
                     break;
                 }
                 s = s_next;
@@ -650,6 +658,44 @@ mod tests {
         resume(&dir, &mut |_| true).unwrap();
         assert!(!dir.join("state/.state.safetensors.tmp-4242").exists());
         assert!(!dir.join(state::LOCK_FILE).exists(), "the lock is released at the end");
+    }
+
+    #[test]
+    fn the_simulated_human_ends_an_episode_it_drives_standing_still() {
+        // MiniGrid: turning on one cell is standing. With `stall_reset = 2` an episode ends on
+        // the expert step that completes two standing steps in a row (a BFS expert turns twice
+        // to face back), truncated; the run stays deterministic and resumes exactly, also from
+        // states saved inside episodes (the watch is rebuilt by the replay).
+        let cfg = || TrainConfig { log_steps: true, stall_reset: Some(2), save_every: 7, ..tiny(MethodKind::Aim, 4) };
+        let (full, dir) = test_support::deterministic_resumable_run(cfg);
+        let log = steplog::read(&dir.path().join("r").join(steplog::FILE)).unwrap();
+        let rows = &log.rows;
+        let resets: Vec<usize> = (0..rows.len()).filter(|&i| rows[i].event == Event::StallReset).collect();
+        assert!(!resets.is_empty(), "the BFS expert turns in place somewhere: {full:?}");
+        for &i in &resets {
+            let r = &rows[i];
+            assert_eq!(r.actor, Actor::Expert, "only the expert's own steps end an episode");
+            // The step before it stood on one cell: poses are taken before each step, so the
+            // two rows hold the same cell (the next row, if any, starts a new episode and does
+            // not show where this step left the agent).
+            assert!(i >= 1 && rows[i - 1].episode == r.episode);
+            let cell = |k: usize| rows[k].pose.map(|p| (p.0, p.1));
+            assert_eq!(cell(i - 1), cell(i), "step {}", r.step);
+            if let Some(next) = rows.get(i + 1) {
+                assert_eq!(next.episode, r.episode + 1, "the next step starts a new episode");
+            }
+        }
+        // Unset, the same run has no such event and longer episodes.
+        let plain = tempfile::tempdir().unwrap();
+        let p = start(TrainConfig { stall_reset: None, ..cfg() }, &plain.path().join("r"), &mut |_| true).unwrap();
+        let plain_log = steplog::read(&plain.path().join("r").join(steplog::FILE)).unwrap();
+        assert!(plain_log.rows.iter().all(|r| r.event != Event::StallReset));
+        assert!(full.episodes > p.episodes, "{} against {}", full.episodes, p.episodes);
+        // 0 is refused, and so is an expert answering from outside.
+        let e = Run::new(&TrainConfig { stall_reset: Some(0), ..tiny(MethodKind::Bc, 0) }).err().unwrap().to_string();
+        assert!(e.contains("`stall_reset`"), "{e}");
+        let ext = TrainConfig { stall_reset: Some(5), expert: Some(crate::config::EXTERNAL_EXPERT.into()), ..tiny(MethodKind::Bc, 0) };
+        assert!(ext.resolve().unwrap_err().to_string().contains("`stall_reset`"));
     }
 
     #[test]
