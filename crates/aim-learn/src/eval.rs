@@ -121,6 +121,13 @@ pub struct StallWatch {
     stalled: bool,
 }
 
+impl Default for StallWatch {
+    /// The stall rate's watch ([`STALL_STEPS`]).
+    fn default() -> Self {
+        Self::new(STALL_STEPS)
+    }
+}
+
 impl StallWatch {
     pub fn new(limit: usize) -> Self {
         Self { limit, still: 0, last_pos: None, stalled: false }

@@ -86,7 +86,7 @@ impl Run {
         let env = aim_envs::make_with(cfg.env_id(), &cfg.train_env)?;
         let eval_env = aim_envs::make_with(cfg.env_id(), &cfg.eval_env)?;
         let expert = crate::neural_expert::make_expert(&*env, &cfg.expert, cfg.seed)?;
-        Ok(Self { session: Session::new(cfg), env, eval_env, expert, episode_actions: Vec::new(), episode_evaluated: false, stall: StallWatch::new(usize::MAX) })
+        Ok(Self { session: Session::new(cfg), env, eval_env, expert, episode_actions: Vec::new(), episode_evaluated: false, stall: StallWatch::default() })
     }
 
     /// Rebuilds the environment, the expert and the stall watch in the middle of the episode a
@@ -116,7 +116,7 @@ impl Run {
         while !self.session.done() {
             // One episode (or the rest of one, resumed from a state saved in its middle).
             let seed = self.session.next_episode_seed();
-            self.stall = StallWatch::new(usize::MAX);
+            self.stall = StallWatch::default();
             let (mut obs, mut evaluated) = if self.episode_actions.is_empty() {
                 (self.env.reset(Some(seed)).0, false)
             } else {

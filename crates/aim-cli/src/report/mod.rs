@@ -848,18 +848,20 @@ fn budget_table(src: &Source) -> Option<String> {
         "Expert-involved steps per run, from the step logs. Standing still: after the warm-up, the agent had not moved (MetaDrive: under 1 km/h; MiniGrid: one cell) for {STALL_STEPS} steps or more.\n\n\
          | method | seed | best success | expert-involved | warm-up | takeover steps | watched | standing still | takeovers | longest takeover |\n|---|---|---|---|---|---|---|---|---|---|\n"
     );
-    let mut any = false;
-    for r in &src.runs {
-        let Some(log) = &r.steps else { continue };
-        any = true;
+    let logged: Vec<(&RunData, &StepLog)> = src.runs.iter().filter_map(|r| Some((r, r.steps.as_ref()?))).collect();
+    for (r, log) in &logged {
         let u = steplog::budget_use(&log.rows, !is_drive(&r.env), STALL_STEPS);
-        let best = r.metrics.col("success_rate").into_iter().flatten().fold(f64::NAN, f64::max);
         t.push_str(&format!(
-            "| {} | {} | {best:.2} | {} | {} | {} | {} | {} | {} | {} |\n",
-            r.method, r.seed, u.involved, u.warm_up, u.takeover, u.watched, u.stalled, u.takeovers, u.longest_takeover
+            "| {} | {} | {:.2} | {} | {} | {} | {} | {} | {} | {} |\n",
+            r.method, r.seed, best_success(r), u.involved, u.warm_up, u.takeover, u.watched, u.stalled, u.takeovers, u.longest_takeover
         ));
     }
-    any.then_some(t)
+    (!logged.is_empty()).then_some(t)
+}
+
+/// The best success rate of a run's evaluations so far (NaN before the first).
+fn best_success(r: &RunData) -> f64 {
+    r.metrics.col("success_rate").into_iter().flatten().fold(f64::NAN, f64::max)
 }
 
 /// The figures of single runs as a table (a sweep has its own `table.md`).
@@ -869,7 +871,7 @@ fn run_table(src: &Source) -> String {
         let (best, last, inv, data, total) = match &r.summary {
             Some(s) => (format!("{:.2}", s.best.success_rate), format!("{:.2}", s.last.success_rate), s.expert_involved_steps.to_string(), s.expert_data.to_string(), s.total_steps.to_string()),
             None => {
-                let best = r.metrics.col("success_rate").into_iter().flatten().fold(f64::NAN, f64::max);
+                let best = best_success(r);
                 let last = r.metrics.col("success_rate").into_iter().flatten().last().unwrap_or(f64::NAN);
                 let g = |c: &str| r.metrics.col(c).into_iter().flatten().last().map(|v| format!("{v:.0}")).unwrap_or_default();
                 (format!("{best:.2}"), format!("{last:.2} (unfinished)"), g("expert_involved_steps"), g("expert_data"), g("total_steps"))
