@@ -170,11 +170,20 @@ pub struct MakeOptions {
     /// upstream's).
     #[serde(default)]
     pub ramp_fix: bool,
+    /// MetaDrive: `out_of_route_done` (upstream's option, off by default as upstream): out of
+    /// road when off every lane or off the route (the ego's centre beyond the current route
+    /// road's left or right edge), the continuous-line and sidewalk tests then skipped as
+    /// upstream's `_is_out_of_road` does. The AIM authors' expert-training env sets it.
+    #[serde(default)]
+    pub out_of_route_done: bool,
+    /// MetaDrive: steps before truncation instead of the default (1500; the toy scenario 1000).
+    #[serde(default)]
+    pub horizon: Option<usize>,
 }
 
 impl Default for MakeOptions {
     fn default() -> Self {
-        Self { actions: ActionSet::Full, frame_stack: 1, split: None, scenarios: None, with_others: false, scenario_seeds: None, traffic_density: None, ramp_fix: false }
+        Self { actions: ActionSet::Full, frame_stack: 1, split: None, scenarios: None, with_others: false, scenario_seeds: None, traffic_density: None, ramp_fix: false, out_of_route_done: false, horizon: None }
     }
 }
 
@@ -192,6 +201,9 @@ pub fn make_with(id: &str, options: &MakeOptions) -> Result<Box<dyn Env>, EnvErr
             let bad = |why: String| EnvError::InvalidConfig { what: id.to_string(), why };
             if options.split.is_some() || options.scenarios.is_some() || options.with_others || options.scenario_seeds.is_some() || options.traffic_density.is_some() || options.ramp_fix {
                 return Err(bad("scenario splits, scenario files and seeds, traffic, the ramp fix and the 275-float observation are MetaDrive options".into()));
+            }
+            if options.out_of_route_done || options.horizon.is_some() {
+                return Err(bad("out_of_route_done and horizon are MetaDrive options (a MiniGrid layout has its own step limit)".into()));
             }
             let mut env: Box<dyn Env> = Box::new(MiniGrid::new(id, config)?);
             if options.actions == ActionSet::Paper {
@@ -253,6 +265,13 @@ pub fn make_metadrive(id: &str, options: &MakeOptions) -> Result<MetaDrive, EnvE
     if let Some(d) = options.traffic_density {
         cfg.traffic_density = d;
     }
+    if let Some(h) = options.horizon {
+        if h == 0 {
+            return Err(bad("horizon 0: an episode needs at least 1 step".into()));
+        }
+        cfg.horizon = h;
+    }
+    cfg.out_of_route_done = options.out_of_route_done;
     MetaDrive::new(id, cfg)
 }
 

@@ -157,6 +157,12 @@ pub struct EnvConfig {
     /// false, what the paper measured on; see the README).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub ramp_fix: Option<bool>,
+    /// MetaDrive: `out_of_route_done` (default false, upstream's; the AIM authors' expert-training env sets it).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub out_of_route_done: Option<bool>,
+    /// MetaDrive: steps before truncation (default 1500; the toy scenario 1000).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub horizon: Option<usize>,
 }
 
 fn default_budget() -> u64 {
@@ -213,6 +219,7 @@ impl EnvConfig {
                 ("env.traffic_density", t.traffic_density.is_some()),
                 ("env.with_others", t.with_others.is_some()),
                 ("env.ramp_fix", t.ramp_fix.is_some()),
+                ("env.out_of_route_done", t.out_of_route_done.is_some()), ("env.horizon", t.horizon.is_some()),
             ];
             if let Some((key, _)) = metadrive_only.iter().find(|(_, set)| *set) {
                 return Err(bad(key, format!("a MetaDrive option; `{}` has none", self.id)));
@@ -239,6 +246,7 @@ impl EnvConfig {
             scenario_seeds: t.scenario_seeds,
             traffic_density: t.traffic_density,
             ramp_fix: t.ramp_fix.unwrap_or(false),
+            out_of_route_done: t.out_of_route_done.unwrap_or(false), horizon: t.horizon,
         };
         let (train, eval) = (options(t.split), options(t.eval_split));
         Ok((spec, t, train, eval))
@@ -273,11 +281,11 @@ impl TrainConfig {
     /// from Python, a robot), with its spaces given. `env.id` only names it; no `[env]` option
     /// applies. The expert is the caller's: `expert` defaults to [`EXTERNAL_EXPERT`].
     pub fn resolve_external(&self, spaces: Spaces) -> Result<Resolved, TrainError> {
-        let EnvConfig { id, actions, frame_stack, split, eval_split, scenarios, scenario_seeds, traffic_density, with_others, ramp_fix } = &self.env;
+        let EnvConfig { id, actions, frame_stack, split, eval_split, scenarios, scenario_seeds, traffic_density, with_others, ramp_fix, out_of_route_done, horizon } = &self.env;
         if id.is_empty() {
             return Err(bad("env.id", "name the environment"));
         }
-        let set = [actions.is_some(), frame_stack.is_some(), split.is_some() || eval_split.is_some(), scenarios.is_some(), scenario_seeds.is_some(), traffic_density.is_some(), with_others.is_some(), ramp_fix.is_some()];
+        let set = [actions.is_some(), frame_stack.is_some(), split.is_some() || eval_split.is_some(), scenarios.is_some(), scenario_seeds.is_some(), traffic_density.is_some(), with_others.is_some(), ramp_fix.is_some(), out_of_route_done.is_some(), horizon.is_some()];
         if set.iter().any(|&s| s) {
             return Err(bad("env", format!("`{id}` is not a registered environment: its options are its own, none of the `[env]` table's apply")));
         }

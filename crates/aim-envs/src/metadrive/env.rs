@@ -11,8 +11,12 @@
 //!    as Bullet's contact test does ([`super::bullet`]);
 //! 4. localisation and route progress ([`super::navigation`]); out_of_road when off every lane
 //!    surface or when the collision body touches a continuous line (the ramps' decoration lanes'
-//!    lines included);
-//! 5. reward, cost, termination (arrive_dest or out_of_road), truncation at the horizon;
+//!    lines included) or the footprint the sidewalk; with `out_of_route_done`, when off every
+//!    lane surface or off the route instead (the line and sidewalk tests skipped, as upstream's
+//!    `_is_out_of_road`);
+//! 5. reward, cost, termination (arrive_dest or out_of_road), truncation at the horizon; a step
+//!    on the sidewalk that is not out of road, a crash or the destination is rewarded -0.0
+//!    (`crash_sidewalk_penalty`);
 //! 6. the observation: 259 floats (or 275 with the 4 nearest vehicles), [`observation`].
 //!
 //! Scenarios: `reset(Some(seed))` selects scenario `start + (seed - start) mod count` (a seed in
@@ -54,6 +58,9 @@ pub const SUCCESS_REWARD: f64 = 10.0;
 pub const OUT_OF_ROAD_PENALTY: f64 = 5.0;
 pub const CRASH_VEHICLE_PENALTY: f64 = 5.0;
 pub const CRASH_OBJECT_PENALTY: f64 = 5.0;
+/// `crash_sidewalk_penalty`: a step touching the sidewalk (and nothing above it in the reward's
+/// order) is rewarded `-0.0`.
+pub const CRASH_SIDEWALK_PENALTY: f64 = 0.0;
 
 /// Which scenarios an environment draws from.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -121,6 +128,12 @@ pub struct DriveConfig {
     pub accident_prob: f64,
     /// Steps before truncation.
     pub horizon: usize,
+    /// `out_of_route_done`: out of road is off every lane surface or off the route (the ego's
+    /// centre left of the current route road's left edge or right of its right edge), instead of
+    /// off every lane surface or on a continuous line or the sidewalk (`_is_out_of_road`'s
+    /// `if out_of_route_done ... elif on_continuous_line_done`: with the route test on, the line
+    /// and sidewalk tests are skipped). Off by default, as upstream's.
+    pub out_of_route_done: bool,
     /// Map configuration.
     pub map: MapConfig,
     /// Observation layout.
@@ -144,6 +157,7 @@ impl DriveConfig {
             traffic_density: RECORDED_DENSITY,
             accident_prob: 0.8,
             horizon: 1500,
+            out_of_route_done: false,
             map: MapConfig::default(),
             obs: ObsLayout::Lidar259,
             source: ScenarioSource::Generated,
@@ -158,6 +172,7 @@ impl DriveConfig {
             traffic_density: 0.0,
             accident_prob: 0.0,
             horizon: 1000,
+            out_of_route_done: false,
             map: MapConfig { layout: MapLayout::Sequence("CSC".into()), ..MapConfig::default() },
             obs: ObsLayout::Lidar259,
             source: ScenarioSource::Toy,
@@ -250,6 +265,8 @@ pub struct MetaDrive {
     last_heading_dir: [f64; 2],
     steps: usize,
     metrics: DriveMetrics,
+    out_of_route: bool,
+    crash_sidewalk: bool,
 }
 
 impl MetaDrive {
@@ -279,6 +296,8 @@ impl MetaDrive {
             last_heading_dir: [1.0, 0.0],
             steps: 0,
             metrics: DriveMetrics::default(),
+            out_of_route: false,
+            crash_sidewalk: false,
         })
     }
 
@@ -320,6 +339,17 @@ impl MetaDrive {
     /// The latest measurements.
     pub fn metrics(&self) -> &DriveMetrics {
         &self.metrics
+    }
+
+    /// `vehicle.out_of_route` after the last step: the ego's centre beyond the left or right edge
+    /// of the current route road (whether or not `out_of_route_done` makes it out of road).
+    pub fn out_of_route(&self) -> bool {
+        self.out_of_route
+    }
+
+    /// `crash_sidewalk` after the last step: the ego's footprint on a sidewalk.
+    pub fn crash_sidewalk(&self) -> bool {
+        self.crash_sidewalk
     }
 
     /// Steps taken in this episode.
@@ -368,6 +398,8 @@ impl MetaDrive {
         self.last_position = st.position;
         self.last_heading_dir = st.heading_dir();
         self.steps = 0;
+        self.out_of_route = false;
+        self.crash_sidewalk = false;
         self.metrics = DriveMetrics { scenario: seed, ..DriveMetrics::default() };
         self.metrics.route_completion = self.nav.as_ref().map_or(0.0, |n| n.route_completion());
         self.scen = Some(scen);
@@ -441,11 +473,7 @@ impl MetaDrive {
         let t = &scen.table;
         let st = self.ego.state();
         let p = st.position;
-        let w = nav.lane_width(t);
-        let n = nav.lane_num(t) as f64;
-        let (_, lat_ref) = nav.ref_lane(t).local_coordinates(p);
-        let dist_left = lat_ref + w / 2.0;
-        let dist_right = n * w - dist_left;
+        let (dist_left, dist_right) = route_sides(t, nav, p);
         out[0] = clip01(dist_left / LATERAL_NORM);
         out[1] = clip01(dist_right / LATERAL_NORM);
         // heading_diff against current_ref_lanes[-1]: cos between heading and the lane's right.
@@ -535,6 +563,19 @@ impl MetaDrive {
         let n = nav.lane_num(&scen.table) as f64;
         long > fl.length() - 5.0 && long < fl.length() + 5.0 && lat <= w / 2.0 && lat >= (0.5 - n) * w
     }
+}
+
+/// `_dist_to_route_left_right`: the distances from `p` to the left and to the right edge of the
+/// current route road (reference lane 0's lateral plus half the current lane's width; the road's
+/// lateral range is lane count times that width, as `get_current_lateral_range` has it for every
+/// procedural block but the bottlenecks, which the benchmark never builds). Obs entries 0 and 1,
+/// and `out_of_route` when one is negative.
+fn route_sides(t: &LaneTable, nav: &Navigation, p: [f64; 2]) -> (f64, f64) {
+    let w = nav.lane_width(t);
+    let n = nav.lane_num(t) as f64;
+    let (_, lat_ref) = nav.ref_lane(t).local_coordinates(p);
+    let dist_left = lat_ref + w / 2.0;
+    (dist_left, n * w - dist_left)
 }
 
 /// Builds the scenario of `seed` under `cfg`.
@@ -733,7 +774,17 @@ impl MetaDrive {
         let nav = self.nav.as_mut().expect("navigation after reset");
         nav.update(&scen.table, st.position, st.heading_dir());
         let nav = self.nav.as_ref().expect("navigation after reset");
-        let out_of_road = !nav.on_lane || scen.table.touches_prohibited_line(&self.ego_collision_box());
+        // `_state_check`'s sidewalk test: the footprint at the reported pose.
+        let crash_sidewalk = scen.table.touches_sidewalk(&self.ego_box());
+        let (dist_left, dist_right) = route_sides(&scen.table, nav, st.position);
+        self.out_of_route = dist_left < 0.0 || dist_right < 0.0;
+        self.crash_sidewalk = crash_sidewalk;
+        let out_of_road = !nav.on_lane
+            || if self.cfg.out_of_route_done {
+                self.out_of_route
+            } else {
+                crash_sidewalk || scen.table.touches_prohibited_line(&self.ego_collision_box())
+            };
         let arrive_dest = self.arrived(&scen, nav);
         // 5. reward and cost.
         let t = &scen.table;
@@ -749,6 +800,8 @@ impl MetaDrive {
             reward = -CRASH_VEHICLE_PENALTY;
         } else if crash_object {
             reward = -CRASH_OBJECT_PENALTY;
+        } else if crash_sidewalk {
+            reward = -CRASH_SIDEWALK_PENALTY;
         }
         let cost = if out_of_road || crash_vehicle || crash_object { 1.0 } else { 0.0 };
         self.steps += 1;

@@ -174,6 +174,8 @@ pub struct LaneTable {
     pub decorations: Vec<LaneEntry>,
     /// Collision bodies of the continuous and side lines.
     pub lines: Vec<OrientedBox>,
+    /// The sidewalks beyond the side lines ([`Sidewalk`]).
+    pub sidewalks: Vec<Sidewalk>,
 }
 
 impl LaneTable {
@@ -195,7 +197,8 @@ impl LaneTable {
         }
         let mut lines = line_bodies(&lanes, &roads);
         decoration_line_bodies(&decorations, &mut lines);
-        LaneTable { lanes, roads, decorations, lines }
+        let sidewalks = sidewalks(&lanes, &roads);
+        LaneTable { lanes, roads, decorations, lines, sidewalks }
     }
 
     /// Index of a road, if the map has it.
@@ -248,6 +251,154 @@ impl LaneTable {
         let reach = footprint.bounding_radius() + LANE_SEGMENT_LENGTH;
         self.lines.iter().any(|seg| (seg.center - c).norm_sq() <= reach * reach && seg.overlaps_box(footprint))
     }
+
+    /// `crash_sidewalk`: whether `footprint` (the ego's length by width at its reported pose,
+    /// `rect_region_detection`'s box swept down through the sidewalk bodies) overlaps a
+    /// sidewalk.
+    pub fn touches_sidewalk(&self, footprint: &OrientedBox) -> bool {
+        self.sidewalks.iter().any(|w| w.overlaps_box(footprint))
+    }
+}
+
+/// Spacing of a sidewalk polygon's points along its lane (`SIDEWALK_LENGTH`, m).
+pub const SIDEWALK_STEP: f64 = 3.0;
+/// Gap between the lane edge and the sidewalk (m, `_generate_sidewalk_from_line`'s 0.2).
+pub const SIDEWALK_GAP: f64 = 0.2;
+/// Sidewalk width (`SIDEWALK_WIDTH`, m).
+pub const SIDEWALK_WIDTH: f64 = 2.0;
+
+/// A sidewalk: the body `PGBlock._generate_sidewalk_from_line` builds beyond the right side line
+/// (`PGLineType.SIDE`) of each road's last lane, a polygon from `w/2 + 0.2` to `w/2 + 2.2` to
+/// the right of the lane, its points every 3 m along it (`np.arange(0, length + 3, 3)`, each
+/// capped at `length + 0.1`), clipped to the map region (`TerrainProperty.clip_polygon`), then
+/// extruded into a triangle mesh (`_construct_sidewalk`). An arc whose radius is below the
+/// sidewalk's outer lateral gets none (upstream warns and skips it).
+#[derive(Clone, Debug)]
+pub struct Sidewalk {
+    /// The polygon (the near edge forward, then the far edge back).
+    pub polygon: Vec<Vec2>,
+    /// Axis-aligned bounds `[xmin, ymin, xmax, ymax]`.
+    bounds: [f64; 4],
+}
+
+impl Sidewalk {
+    /// The sidewalk of `lane`, if upstream builds one.
+    pub fn of_lane(lane: &Lane) -> Option<Sidewalk> {
+        let start_lat = lane.width_at(0.0) / 2.0 + SIDEWALK_GAP;
+        let side_lat = start_lat + SIDEWALK_WIDTH;
+        if lane.radius() != 0.0 && side_lat > lane.radius() {
+            return None;
+        }
+        let l = lane.length();
+        // np.arange(0, l + 3, 3): ceil((l + 3) / 3) values.
+        let n = ((l + SIDEWALK_STEP) / SIDEWALK_STEP).ceil().max(0.0) as usize;
+        let longs: Vec<f64> = (0..n).map(|k| (k as f64 * SIDEWALK_STEP).min(l + 0.1)).collect();
+        let mut pts: Vec<Vec2> = longs.iter().map(|&s| Vec2::from(lane.position(s, start_lat))).collect();
+        pts.extend(longs.iter().rev().map(|&s| Vec2::from(lane.position(s, side_lat))));
+        let polygon = clip_to_map_region(pts);
+        if polygon.len() < 3 {
+            return None;
+        }
+        let mut bounds = [f64::INFINITY, f64::INFINITY, f64::NEG_INFINITY, f64::NEG_INFINITY];
+        for p in &polygon {
+            bounds = [bounds[0].min(p.x), bounds[1].min(p.y), bounds[2].max(p.x), bounds[3].max(p.y)];
+        }
+        Some(Sidewalk { polygon, bounds })
+    }
+
+    /// Whether the box and the polygon overlap (touching counts).
+    pub fn overlaps_box(&self, b: &OrientedBox) -> bool {
+        let r = b.bounding_radius();
+        let c = b.center;
+        let bb = &self.bounds;
+        if c.x + r < bb[0] || c.x - r > bb[2] || c.y + r < bb[1] || c.y - r > bb[3] {
+            return false;
+        }
+        let corners = b.corners();
+        let n = self.polygon.len();
+        // An edge of the polygon crosses an edge of the box, or one holds a vertex of the other.
+        for i in 0..n {
+            let (p, q) = (self.polygon[i], self.polygon[(i + 1) % n]);
+            for k in 0..4 {
+                if segments_intersect(p, q, corners[k], corners[(k + 1) % 4]) {
+                    return true;
+                }
+            }
+        }
+        b.contains(self.polygon[0]) || point_in_polygon(&self.polygon, c)
+    }
+}
+
+/// The sidewalks of every road's last lane whose right line is a side line.
+fn sidewalks(lanes: &[LaneEntry], roads: &[(RoadId, std::ops::Range<usize>)]) -> Vec<Sidewalk> {
+    roads
+        .iter()
+        .filter_map(|(_, range)| range.clone().last())
+        .filter(|&i| lanes[i].lane.line_types[1] == super::lane::LineType::Side)
+        .filter_map(|i| Sidewalk::of_lane(&lanes[i].lane))
+        .collect()
+}
+
+/// Whether segments `ab` and `cd` intersect (touching counts).
+fn segments_intersect(a: Vec2, b: Vec2, c: Vec2, d: Vec2) -> bool {
+    let (d1, d2) = ((b - a).cross(c - a), (b - a).cross(d - a));
+    let (d3, d4) = ((d - c).cross(a - c), (d - c).cross(b - c));
+    if ((d1 > 0.0 && d2 < 0.0) || (d1 < 0.0 && d2 > 0.0)) && ((d3 > 0.0 && d4 < 0.0) || (d3 < 0.0 && d4 > 0.0)) {
+        return true;
+    }
+    let on = |p: Vec2, q: Vec2, r: Vec2, cr: f64| cr == 0.0 && r.x >= p.x.min(q.x) && r.x <= p.x.max(q.x) && r.y >= p.y.min(q.y) && r.y <= p.y.max(q.y);
+    on(a, b, c, d1) || on(a, b, d, d2) || on(c, d, a, d3) || on(c, d, b, d4)
+}
+
+/// Crossing-number test of `p` in `poly`.
+fn point_in_polygon(poly: &[Vec2], p: Vec2) -> bool {
+    let n = poly.len();
+    let mut inside = false;
+    let mut j = n - 1;
+    for i in 0..n {
+        let (a, b) = (poly[i], poly[j]);
+        if (a.y > p.y) != (b.y > p.y) && p.x < (b.x - a.x) * (p.y - a.y) / (b.y - a.y) + a.x {
+            inside = !inside;
+        }
+        j = i;
+    }
+    inside
+}
+
+/// `pts` clipped to the map region `[-512, 512]^2` (Sutherland-Hodgman; a polygon inside it is
+/// returned as is).
+fn clip_to_map_region(pts: Vec<Vec2>) -> Vec<Vec2> {
+    use super::bullet::MAP_REGION_HALF as H;
+    if pts.iter().all(|&p| in_map_region(p)) {
+        return pts;
+    }
+    let mut poly = pts;
+    // Each half-plane as (inside test, intersection of a segment with its boundary).
+    for (axis, sign) in [(0usize, 1.0f64), (0, -1.0), (1, 1.0), (1, -1.0)] {
+        let coord = |p: Vec2| (if axis == 0 { p.x } else { p.y }) * sign;
+        let inside = |p: Vec2| coord(p) <= H;
+        let mut out = Vec::with_capacity(poly.len() + 4);
+        for i in 0..poly.len() {
+            let (cur, prev) = (poly[i], poly[(i + poly.len() - 1) % poly.len()]);
+            let cut = |a: Vec2, b: Vec2| {
+                let t = (H - coord(a)) / (coord(b) - coord(a));
+                a + (b - a) * t
+            };
+            if inside(cur) {
+                if !inside(prev) {
+                    out.push(cut(prev, cur));
+                }
+                out.push(cur);
+            } else if inside(prev) {
+                out.push(cut(prev, cur));
+            }
+        }
+        poly = out;
+        if poly.is_empty() {
+            break;
+        }
+    }
+    poly
 }
 
 /// Length of the segments continuous lines are built from (`LANE_SEGMENT_LENGTH`, m).
