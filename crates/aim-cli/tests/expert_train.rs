@@ -95,3 +95,44 @@ fn authors_preset_runs_on_metadrive_and_is_refused_elsewhere() {
     assert!(!o.status.success());
     assert!(stderr(&o).contains("MetaDrive"), "{}", stderr(&o));
 }
+
+#[test]
+fn aim_authors_recipe_runs_under_flags_and_bad_values_name_their_flag() {
+    let d = tempfile::tempdir().unwrap();
+    let out = d.path().join("recipe");
+    // The recipe, shrunk by flags (flags override it).
+    let o = aim(&["expert", "train", "--env", "MetaDrive-Safe-v0", "--recipe", "aim-authors", "--steps", "256", "--n-envs", "2", "--n-steps", "128", "--minibatch", "64", "--epochs", "2", "--hidden", "8,8", "--critic-hidden", "8", "--eval-every", "256", "--eval-episodes", "1", "--threads", "1", "--json", "--out", out.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+    assert!(v["eval"]["success_rate"].is_number() && v["eval_sampled"]["success_rate"].is_number(), "{v}");
+    let cfg = std::fs::read_to_string(out.join("config.toml")).unwrap();
+    for line in ["steps = 256", "n_envs = 2", "minibatch = 64", "epochs = 2", "hidden = [8, 8]", "critic_hidden = [8]", "activation = \"tanh\"", "mean_output = \"linear\"", "ortho_init = true", "max_grad_norm = 10.0", "vf_coef = 0.5", "target_kl = \"off\"", "adv_norm = \"minibatch\"", "obs_norm = false", "reward_scale = false", "scenario_seeds = [100, 149]", "traffic_density = 0.06", "out_of_route_done = true", "horizon = 1500", "eval_sampled = true"] {
+        assert!(cfg.contains(line), "{line} not in\n{cfg}");
+    }
+    let metrics = std::fs::read_to_string(out.join("metrics.csv")).unwrap();
+    assert!(metrics.lines().next().unwrap().contains("eval_sampled_success"), "{metrics}");
+    // The expert file records the network's shape and acts through `aim expert eval`.
+    let e = out.join("expert.safetensors");
+    let o = aim(&["expert", "eval", "--env", "MetaDrive-Safe-v0", "--expert", e.to_str().unwrap(), "--episodes", "1", "--json"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    // Flags override the recipe; "off" turns an option off.
+    let out2 = d.path().join("recipe2");
+    let o = aim(&["expert", "train", "--env", "MetaDrive-Safe-v0", "--recipe", "aim-authors", "--steps", "128", "--n-envs", "1", "--n-steps", "128", "--minibatch", "64", "--epochs", "1", "--hidden", "4", "--max-grad-norm", "off", "--activation", "relu", "--eval-every", "128", "--eval-episodes", "1", "--eval-sampled", "false", "--threads", "1", "--out", out2.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let cfg = std::fs::read_to_string(out2.join("config.toml")).unwrap();
+    assert!(cfg.contains("max_grad_norm = \"off\"") && cfg.contains("activation = \"relu\"") && cfg.contains("eval_sampled = false"), "{cfg}");
+    // Only for MetaDrive-Safe-v0.
+    let o = aim(&["expert", "train", "--env", "MiniGrid-MultiRoom-N2-S4-v0", "--recipe", "aim-authors", "--out", d.path().join("x").to_str().unwrap()]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("aim-authors") && stderr(&o).contains("MetaDrive-Safe-v0"), "{}", stderr(&o));
+    // Nonsense values, refused by flag.
+    for (flag, value) in [("--lr", "nan"), ("--lr", "0"), ("--max-grad-norm", "-1"), ("--max-grad-norm", "inf"), ("--vf-coef", "0"), ("--adam-eps", "-1e-5"), ("--clip", "nan"), ("--target-kl", "0"), ("--gamma", "1.5"), ("--ent-coef", "-0.1"), ("--traffic-density", "nan")] {
+        let o = aim(&["expert", "train", "--env", "MetaDrive-Safe-v0", "--recipe", "aim-authors", flag, value, "--out", d.path().join("y").to_str().unwrap()]);
+        assert!(!o.status.success(), "{flag} {value} accepted");
+        assert!(stderr(&o).contains(flag), "{flag} {value}: {}", stderr(&o));
+    }
+    // MetaDrive options elsewhere.
+    let o = aim(&["expert", "train", "--env", "MiniGrid-MultiRoom-N2-S4-v0", "--out-of-route-done", "true", "--out", d.path().join("z").to_str().unwrap()]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("--out-of-route-done is a MetaDrive option"), "{}", stderr(&o));
+}

@@ -4,12 +4,15 @@
 //!
 //! # The file (`format` = `aim-expert/1`)
 //! Tensors: the actor under the network's own names (the MLP's `l0.weight` `[out, in]`, ...,
-//! tanh output = the Gaussian mean; or the MiniGrid CNN's, output = logits), `log_std` `[act_dim]`
+//! output = the Gaussian mean; or the MiniGrid CNN's, output = logits), `log_std` `[act_dim]`
 //! for continuous actions, and `obs_mean`, `obs_var` `[obs_dim]` where the observation is
 //! normalised: the network reads `clip((obs - obs_mean) / sqrt(obs_var + 1e-8), -10, 10)`.
 //! `__metadata__`: `format`, `env`, `net` (`mlp`, `cnn`), `action` (`continuous`, `discrete`),
 //! `obs_norm` (`true`, `false`), and `meta`, the whole [`ExpertMeta`] as JSON (how it was trained,
-//! with the command, and its figures).
+//! with the command, and its figures). The MLP's hidden activation is `meta.activation` (`relu`,
+//! `tanh`) and its mean's output `meta.mean_output` (`tanh`, `linear`: stable-baselines3's
+//! `MlpPolicy`); files written before these existed are ReLU and tanh, which is what a missing
+//! key reads as. A linear mean is clipped to [-1, 1] when acting, as are samples.
 //!
 //! # Naming an expert
 //! [`make_expert`] takes what `--expert` / `expert =` hold:
@@ -26,7 +29,7 @@ use aim_envs::registry::ActionSet;
 use aim_envs::{Action, Env, Expert, ExpertError, Observation, Space};
 
 use crate::agent::{encode_obs, Spaces};
-use crate::nets::{Categorical, CnnConfig, GridCnn, MlpConfig, ParamSet, PolicyMlp, SplitMix64, UniformRng};
+use crate::nets::{Activation, Categorical, CnnConfig, GridCnn, MlpConfig, ParamSet, PolicyMlp, PolicyOutput, SplitMix64, UniformRng};
 
 /// The file format's name and version.
 pub const FORMAT: &str = "aim-expert/1";
@@ -70,6 +73,13 @@ pub struct ExpertMeta {
     pub n_actions: Option<usize>,
     /// MLP hidden widths (empty for the CNN).
     pub hidden: Vec<usize>,
+    /// MLP hidden activation (`relu`, `tanh`; missing in older files: ReLU).
+    #[serde(default)]
+    pub activation: Activation,
+    /// The MLP's Gaussian mean: `tanh` or `linear` (missing in older files: tanh). A linear mean
+    /// is clipped to [-1, 1] at action time.
+    #[serde(default)]
+    pub mean_output: PolicyOutput,
     /// CNN input channels (None for the MLP).
     pub channels: Option<usize>,
     /// MiniGrid: the action set it acts in.
@@ -144,7 +154,8 @@ fn apply_norm(mean: &[f32], var: &[f32], x: &mut [f32]) {
 /// The actor of a neural expert.
 #[derive(Clone)]
 pub enum Actor {
-    /// Gaussian policy: tanh mean from the MLP, state-independent `log_std`.
+    /// Gaussian policy: the MLP's output is the mean (tanh or linear, its
+    /// [`MlpConfig::output`]), state-independent `log_std`.
     Gaussian { net: PolicyMlp, log_std: Vec<f32> },
     /// Categorical policy over the CNN's logits.
     Categorical(GridCnn),
@@ -170,14 +181,15 @@ impl NeuralPolicy {
     }
 
     /// The action for one encoded observation: the mean (clipped to [-1, 1]) or the argmax,
-    /// or a sample where `rng` is given.
+    /// or a sample where `rng` is given (clipped too).
     pub fn act(&self, obs: &[f32], rng: Option<&mut SplitMix64>) -> Vec<f32> {
         let x = self.input(obs);
         match &self.actor {
             Actor::Gaussian { net, log_std } => {
                 let mean = net.act(&x);
                 match rng {
-                    None => mean,
+                    // A tanh mean lies in [-1, 1] already: the clip changes nothing there.
+                    None => mean.into_iter().map(|m| m.clamp(-1.0, 1.0)).collect(),
                     Some(r) => mean.iter().zip(log_std).map(|(m, ls)| (m + ls.exp() * normal(r)).clamp(-1.0, 1.0)).collect(),
                 }
             }
@@ -218,13 +230,19 @@ impl NeuralPolicy {
             Actor::Gaussian { .. } => ("mlp", "continuous"),
             Actor::Categorical(_) => ("cnn", "discrete"),
         };
+        // The network's own shape, whatever the caller's metadata says.
+        let mut file_meta = self.meta.clone();
+        if let Actor::Gaussian { net, .. } = &self.actor {
+            file_meta.activation = net.config().activation;
+            file_meta.mean_output = net.config().output;
+        }
         let meta: HashMap<String, String> = [
             ("format", FORMAT.to_string()),
             ("env", self.meta.env.clone()),
             ("net", net.to_string()),
             ("action", action.to_string()),
             ("obs_norm", self.norm.is_some().to_string()),
-            ("meta", serde_json::to_string(&self.meta).expect("metadata serialises")),
+            ("meta", serde_json::to_string(&file_meta).expect("metadata serialises")),
         ]
         .into_iter()
         .map(|(k, v)| (k.to_string(), v))
@@ -260,7 +278,8 @@ impl NeuralPolicy {
         };
         let actor = match (meta.act_dim, meta.n_actions, meta.channels) {
             (Some(ad), None, None) => {
-                let mut net = PolicyMlp::new(&MlpConfig::new(meta.obs_dim, ad).with_hidden(&meta.hidden), 0);
+                let cfg = MlpConfig::new(meta.obs_dim, ad).with_hidden(&meta.hidden).with_activation(meta.activation).with_output(meta.mean_output);
+                let mut net = PolicyMlp::new(&cfg, 0);
                 net.set_params(fill(net.params())?);
                 Actor::Gaussian { net, log_std: get("log_std", &[ad])? }
             }
@@ -423,6 +442,96 @@ mod tests {
             assert!(make_expert(&*env, name, 0).is_ok() && make_expert(&*env, &format!("{name}-sampled"), 0).is_ok());
         }
         assert!(shipped_names("MetaDrive-Safe-v0").contains(&"neural".to_string()));
+    }
+
+    fn gaussian(activation: Activation, output: PolicyOutput) -> NeuralPolicy {
+        let cfg = MlpConfig::new(5, 2).with_hidden(&[8, 8]).with_activation(activation).with_output(output);
+        let mut net = PolicyMlp::new(&cfg, 3);
+        // Weights large enough that a linear mean leaves [-1, 1] somewhere.
+        let mut p = net.params();
+        p.data.iter_mut().for_each(|v| *v *= 4.0);
+        net.set_params(p);
+        NeuralPolicy {
+            meta: ExpertMeta {
+                format: FORMAT.into(),
+                env: "MetaDrive-Safe-v0".into(),
+                obs_dim: 5,
+                act_dim: Some(2),
+                n_actions: None,
+                hidden: vec![8, 8],
+                activation,
+                mean_output: output,
+                channels: None,
+                actions: ActionSet::Full,
+                algo: "ppo".into(),
+                steps: 1,
+                seed: 0,
+                command: String::new(),
+                figures: serde_json::Value::Null,
+            },
+            actor: Actor::Gaussian { net, log_std: vec![-0.3, 0.2] },
+            norm: None,
+        }
+    }
+
+    #[test]
+    fn a_tanh_hidden_linear_mean_expert_round_trips_and_clips() {
+        let p = gaussian(Activation::Tanh, PolicyOutput::Linear);
+        let bytes = p.to_bytes();
+        let q = NeuralPolicy::from_bytes(&bytes, Path::new("x")).unwrap();
+        assert_eq!(q.meta, p.meta);
+        assert_eq!((q.meta.activation, q.meta.mean_output), (Activation::Tanh, PolicyOutput::Linear));
+        let Actor::Gaussian { net, log_std } = &q.actor else { panic!("continuous") };
+        assert_eq!(net.config().activation, Activation::Tanh);
+        assert_eq!(net.config().output, PolicyOutput::Linear);
+        assert_eq!(log_std, &vec![-0.3, 0.2]);
+        // The metadata names the shape in plain words.
+        let (_, header) = safetensors::SafeTensors::read_metadata(&bytes).unwrap();
+        let meta = &header.metadata().as_ref().unwrap()["meta"];
+        assert!(meta.contains(r#""activation":"tanh""#) && meta.contains(r#""mean_output":"linear""#), "{meta}");
+        let mut outside = 0;
+        for i in 0..50 {
+            let obs: Vec<f32> = (0..5).map(|j| ((i * 5 + j) as f32 * 0.37).sin() * 3.0).collect();
+            let raw = net.act(&obs);
+            let a = q.act(&obs, None);
+            assert_eq!(a, p.act(&obs, None));
+            assert_eq!(a, raw.iter().map(|m| m.clamp(-1.0, 1.0)).collect::<Vec<_>>());
+            outside += raw.iter().filter(|m| m.abs() > 1.0).count();
+            let (mut r1, mut r2) = (SplitMix64::new(i as u64), SplitMix64::new(i as u64));
+            let s = q.act(&obs, Some(&mut r1));
+            assert_eq!(s, p.act(&obs, Some(&mut r2)));
+            assert!(s.iter().all(|v| v.abs() <= 1.0), "{s:?}");
+        }
+        assert!(outside > 0, "the test's weights should push some means outside [-1, 1]");
+        // ReLU and tanh mean, written out explicitly, read back the same way.
+        let r = gaussian(Activation::Relu, PolicyOutput::Tanh);
+        let back = NeuralPolicy::from_bytes(&r.to_bytes(), Path::new("y")).unwrap();
+        assert_eq!(back.meta, r.meta);
+        assert_eq!(back.act(&[0.1, 0.2, 0.3, 0.4, 0.5], None), r.act(&[0.1, 0.2, 0.3, 0.4, 0.5], None));
+    }
+
+    #[test]
+    fn files_from_before_the_network_shape_keys_read_as_relu_and_tanh() {
+        // The shipped files predate `activation` and `mean_output`.
+        for (_, name, bytes) in SHIPPED {
+            let (_, header) = safetensors::SafeTensors::read_metadata(bytes).unwrap();
+            let meta = &header.metadata().as_ref().unwrap()["meta"];
+            assert!(!meta.contains("activation") && !meta.contains("mean_output"), "{name}: {meta}");
+            let p = NeuralPolicy::from_bytes(bytes, Path::new(name)).unwrap();
+            assert_eq!((p.meta.activation, p.meta.mean_output), (Activation::Relu, PolicyOutput::Tanh), "{name}");
+            if let Actor::Gaussian { net, .. } = &p.actor {
+                // Acts as the network built the way files were read before: ReLU, tanh mean.
+                let mut old = PolicyMlp::new(&MlpConfig::new(p.meta.obs_dim, p.meta.act_dim.unwrap()).with_hidden(&p.meta.hidden), 0);
+                old.set_params(net.params());
+                for i in 0..20 {
+                    let obs: Vec<f32> = (0..p.meta.obs_dim).map(|j| (((i * 31 + j) % 97) as f32) / 97.0).collect();
+                    assert_eq!(p.act(&obs, None), old.act(&p.input(&obs)), "{name}");
+                }
+            }
+            // Written again, it reads back the same.
+            let again = NeuralPolicy::from_bytes(&p.to_bytes(), Path::new(name)).unwrap();
+            assert_eq!(again.meta, p.meta);
+        }
     }
 
     #[test]

@@ -5,7 +5,8 @@ use std::process::ExitCode;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 
-use aim_learn::ppo::{PpoAlgo, PpoConfig, PpoRun};
+use aim_learn::nets::{Activation, PolicyOutput};
+use aim_learn::ppo::{AdvNorm, PpoAlgo, PpoConfig, PpoRun, Recipe};
 use aim_learn::state::DirLock;
 use anyhow::Context;
 use indicatif::{ProgressBar, ProgressStyle};
@@ -17,12 +18,18 @@ pub struct TrainArgs {
     /// Environment id (see `aim envs`).
     #[arg(long, required_unless_present = "resume")]
     env: Option<String>,
+    /// A named configuration, under the flags: aim-authors (the AIM authors' MetaDrive PPO
+    /// expert: stable-baselines3 PPO, 64-64 tanh, linear mean, 32 x 1024 steps, 20 epochs of
+    /// minibatch 256, lr 5e-5, clip 0.1, gradient norm 10, 10M steps, maps 100-149 at traffic
+    /// 0.06 with out_of_route_done; configs/expert/aim-authors.toml).
+    #[arg(long, value_enum)]
+    recipe: Option<Recipe>,
     /// Algorithm: ppo, or ppo-lag (a learned multiplier on the episode cost above --cost-limit).
     #[arg(long, value_enum, default_value = "ppo")]
     algo: PpoAlgo,
-    /// Environment steps to train for.
-    #[arg(long, default_value_t = 2_000_000, value_parser = clap::value_parser!(u64).range(1..))]
-    steps: u64,
+    /// Environment steps to train for (default 2,000,000, or the recipe's).
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
+    steps: Option<u64>,
     /// Seed of the run.
     #[arg(long, default_value_t = 0)]
     seed: u64,
@@ -42,20 +49,68 @@ pub struct TrainArgs {
     /// Passes over each rollout.
     #[arg(long)]
     epochs: Option<usize>,
+    /// Samples per minibatch.
+    #[arg(long)]
+    minibatch: Option<usize>,
     /// Adam learning rate (actor and critics).
-    #[arg(long)]
+    #[arg(long, allow_hyphen_values = true, value_parser = positive)]
     lr: Option<f32>,
+    /// Adam's epsilon (PyTorch's 1e-8 by default; stable-baselines3 uses 1e-5).
+    #[arg(long, allow_hyphen_values = true, value_parser = positive)]
+    adam_eps: Option<f32>,
+    /// Discount.
+    #[arg(long, allow_hyphen_values = true, value_parser = unit)]
+    gamma: Option<f32>,
+    /// GAE lambda.
+    #[arg(long, allow_hyphen_values = true, value_parser = unit)]
+    gae_lambda: Option<f32>,
+    /// PPO's clip range of the probability ratio.
+    #[arg(long, allow_hyphen_values = true, value_parser = positive)]
+    clip: Option<f32>,
     /// Entropy bonus coefficient.
-    #[arg(long)]
+    #[arg(long, allow_hyphen_values = true, value_parser = non_negative)]
     ent_coef: Option<f32>,
+    /// The value loss's weight in the joint loss (its gradient scale).
+    #[arg(long, allow_hyphen_values = true, value_parser = positive)]
+    vf_coef: Option<f32>,
+    /// Clip each minibatch's gradient over all parameters to this global norm, or `off`.
+    #[arg(long, allow_hyphen_values = true, value_parser = positive_or_off)]
+    max_grad_norm: Option<OffOr>,
+    /// Stop an update's epochs once the approximate KL exceeds 1.5 times this, or `off`.
+    #[arg(long, allow_hyphen_values = true, value_parser = positive_or_off)]
+    target_kl: Option<OffOr>,
+    /// Where advantages are normalised: rollout, minibatch (stable-baselines3), off.
+    #[arg(long, value_enum)]
+    adv_norm: Option<AdvNorm>,
     /// MLP hidden widths, comma-separated (vector observations), e.g. 128,128.
     #[arg(long, value_delimiter = ',')]
     hidden: Option<Vec<usize>>,
-    /// PPO-Lag: the episode cost allowed.
+    /// The critics' hidden widths (default: --hidden).
+    #[arg(long, value_delimiter = ',')]
+    critic_hidden: Option<Vec<usize>>,
+    /// Hidden activation of the MLPs: relu or tanh.
+    #[arg(long, value_enum)]
+    activation: Option<Activation>,
+    /// The Gaussian mean's output: tanh, or linear (clipped to [-1, 1] when applied).
+    #[arg(long, value_enum)]
+    mean_output: Option<PolicyOutput>,
+    /// stable-baselines3's orthogonal initialisation of the MLPs (true or false).
     #[arg(long)]
+    ortho_init: Option<bool>,
+    /// Keep log_std within [-5, 0] after each step (true or false).
+    #[arg(long)]
+    clamp_log_std: Option<bool>,
+    /// Normalise observations by running statistics (true or false).
+    #[arg(long)]
+    obs_norm: Option<bool>,
+    /// Scale rewards by the running std of the discounted return (true or false).
+    #[arg(long)]
+    reward_scale: Option<bool>,
+    /// PPO-Lag: the episode cost allowed.
+    #[arg(long, allow_hyphen_values = true, value_parser = finite64)]
     cost_limit: Option<f64>,
     /// PPO-Lag: step size of the multiplier per update (times the excess episode cost).
-    #[arg(long)]
+    #[arg(long, allow_hyphen_values = true, value_parser = non_negative64)]
     lag_lr: Option<f64>,
     /// Start the actor from behaviour cloning on this many steps of the environment's default
     /// expert (MultiRoom's reward is too sparse for PPO from scratch).
@@ -66,17 +121,29 @@ pub struct TrainArgs {
     #[arg(long, requires = "bc_warm_start")]
     dagger_rounds: Option<u64>,
     /// Initial log standard deviation of the Gaussian policy (continuous actions).
-    #[arg(long, allow_negative_numbers = true)]
+    #[arg(long, allow_hyphen_values = true, value_parser = finite)]
     init_log_std: Option<f32>,
     /// MetaDrive: training maps FIRST-LAST (default 2000-6999, disjoint from AIM's splits).
     #[arg(long, value_parser = parse_seed_range)]
     scenario_seeds: Option<(u64, u64)>,
+    /// MetaDrive: traffic density of the training maps.
+    #[arg(long, allow_hyphen_values = true, value_parser = unit64)]
+    traffic_density: Option<f64>,
+    /// MetaDrive: a training episode ends when the car leaves its route (true or false).
+    #[arg(long)]
+    out_of_route_done: Option<bool>,
+    /// MetaDrive: the training episodes' step limit.
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
+    horizon: Option<u64>,
     /// Evaluate and checkpoint every this many environment steps.
     #[arg(long)]
     eval_every: Option<u64>,
     /// Evaluation episodes (MetaDrive: the test maps from 1000).
     #[arg(long)]
     eval_episodes: Option<u64>,
+    /// Also evaluate the sampled policy on the same episodes (true or false).
+    #[arg(long)]
+    eval_sampled: Option<bool>,
     /// Threads (default: all cores). Results do not depend on it.
     #[arg(long)]
     threads: Option<usize>,
@@ -85,18 +152,91 @@ pub struct TrainArgs {
     json: bool,
 }
 
+fn number<T: std::str::FromStr + Copy + Into<f64>>(s: &str, ok: impl Fn(f64) -> bool, what: &str) -> Result<T, String> {
+    let v: T = s.trim().parse().map_err(|_| format!("`{s}` is not a number"))?;
+    if ok(v.into()) {
+        Ok(v)
+    } else {
+        Err(format!("`{s}`: must be {what}"))
+    }
+}
+
+fn positive(s: &str) -> Result<f32, String> {
+    number(s, |v| v > 0.0 && v.is_finite(), "a positive number")
+}
+
+fn non_negative(s: &str) -> Result<f32, String> {
+    number(s, |v| v >= 0.0 && v.is_finite(), "a number, not negative")
+}
+
+fn finite(s: &str) -> Result<f32, String> {
+    number(s, |v| v.is_finite(), "a finite number")
+}
+
+fn unit(s: &str) -> Result<f32, String> {
+    number(s, |v| (0.0..=1.0).contains(&v), "a number in [0, 1]")
+}
+
+fn finite64(s: &str) -> Result<f64, String> {
+    number(s, |v| v.is_finite(), "a finite number")
+}
+
+fn non_negative64(s: &str) -> Result<f64, String> {
+    number(s, |v| v >= 0.0 && v.is_finite(), "a number, not negative")
+}
+
+fn unit64(s: &str) -> Result<f64, String> {
+    number(s, |v| (0.0..=1.0).contains(&v), "a number in [0, 1]")
+}
+
+/// A positive number, or `off` (None).
+#[derive(Debug, Clone, Copy)]
+struct OffOr(Option<f32>);
+
+fn positive_or_off(s: &str) -> Result<OffOr, String> {
+    if s.trim() == "off" {
+        Ok(OffOr(None))
+    } else {
+        positive(s).map(|v| OffOr(Some(v))).map_err(|e| format!("{e}, or `off`"))
+    }
+}
+
 fn config_from(a: &TrainArgs) -> anyhow::Result<PpoConfig> {
     let env = a.env.as_deref().context("--env ID is required for a new run")?;
-    let mut c = PpoConfig::for_env(env, a.algo, a.steps, a.seed)?;
+    let mut c = match a.recipe {
+        Some(r) => PpoConfig::recipe(r, env, a.algo, a.steps.unwrap_or(2_000_000), a.seed)?,
+        None => PpoConfig::for_env(env, a.algo, a.steps.unwrap_or(2_000_000), a.seed)?,
+    };
     macro_rules! set {
         ($($f:ident),*) => { $(if let Some(v) = a.$f.clone() { c.$f = v; })* };
     }
-    set!(n_envs, n_steps, epochs, lr, ent_coef, hidden, cost_limit, lag_lr, bc_warm_start, dagger_rounds, init_log_std, eval_every, eval_episodes);
-    if let Some(s) = a.scenario_seeds {
-        if !aim_envs::spec(env)?.has_splits() {
-            anyhow::bail!("--scenario-seeds is a MetaDrive-Safe-v0 option");
+    set!(steps, n_envs, n_steps, epochs, minibatch, lr, adam_eps, gamma, gae_lambda, clip, ent_coef, vf_coef, adv_norm, hidden, activation, mean_output, ortho_init, clamp_log_std, obs_norm, reward_scale, cost_limit, lag_lr, bc_warm_start, dagger_rounds, init_log_std, eval_every, eval_episodes, eval_sampled);
+    if let Some(OffOr(v)) = a.max_grad_norm {
+        c.max_grad_norm = v;
+    }
+    if let Some(OffOr(v)) = a.target_kl {
+        c.target_kl = v;
+    }
+    if let Some(h) = a.critic_hidden.clone() {
+        c.critic_hidden = Some(h);
+    }
+    let metadrive_only = [("--scenario-seeds", a.scenario_seeds.is_some()), ("--traffic-density", a.traffic_density.is_some()), ("--out-of-route-done", a.out_of_route_done.is_some()), ("--horizon", a.horizon.is_some())];
+    if let Some((flag, _)) = metadrive_only.iter().find(|(_, on)| *on) {
+        if !aim_envs::spec(env)?.is_metadrive() || (a.scenario_seeds.is_some() && !aim_envs::spec(env)?.has_splits()) {
+            anyhow::bail!("{flag} is a MetaDrive{} option", if *flag == "--scenario-seeds" { "-Safe-v0" } else { "" });
         }
+    }
+    if let Some(s) = a.scenario_seeds {
         c.train_env.scenario_seeds = Some(s);
+    }
+    if let Some(d) = a.traffic_density {
+        c.train_env.traffic_density = Some(d);
+    }
+    if let Some(o) = a.out_of_route_done {
+        c.train_env.out_of_route_done = o;
+    }
+    if let Some(h) = a.horizon {
+        c.train_env.horizon = Some(h as usize);
     }
     c.command = std::env::args().collect::<Vec<_>>().join(" ");
     c.validate()?;
@@ -107,7 +247,26 @@ pub fn run(a: TrainArgs) -> anyhow::Result<ExitCode> {
     aim_learn::init_threads(a.threads);
     let (mut run, dir) = match &a.resume {
         Some(dir) => {
-            let flags = [("--env", a.env.is_some()), ("--n-envs", a.n_envs.is_some()), ("--lr", a.lr.is_some()), ("--hidden", a.hidden.is_some()), ("--bc-warm-start", a.bc_warm_start.is_some()), ("--scenario-seeds", a.scenario_seeds.is_some())];
+            let flags = [
+                ("--env", a.env.is_some()),
+                ("--recipe", a.recipe.is_some()),
+                ("--n-envs", a.n_envs.is_some()),
+                ("--n-steps", a.n_steps.is_some()),
+                ("--minibatch", a.minibatch.is_some()),
+                ("--lr", a.lr.is_some()),
+                ("--adam-eps", a.adam_eps.is_some()),
+                ("--hidden", a.hidden.is_some()),
+                ("--critic-hidden", a.critic_hidden.is_some()),
+                ("--activation", a.activation.is_some()),
+                ("--mean-output", a.mean_output.is_some()),
+                ("--ortho-init", a.ortho_init.is_some()),
+                ("--obs-norm", a.obs_norm.is_some()),
+                ("--bc-warm-start", a.bc_warm_start.is_some()),
+                ("--scenario-seeds", a.scenario_seeds.is_some()),
+                ("--traffic-density", a.traffic_density.is_some()),
+                ("--out-of-route-done", a.out_of_route_done.is_some()),
+                ("--horizon", a.horizon.is_some()),
+            ];
             let changing: Vec<&str> = flags.iter().filter(|(_, on)| *on).map(|(f, _)| *f).collect();
             if !changing.is_empty() {
                 anyhow::bail!("--resume continues a run as its config.toml says; {} would change it", changing.join(", "));
@@ -141,6 +300,9 @@ pub fn run(a: TrainArgs) -> anyhow::Result<ExitCode> {
         bar.set_position(p.steps);
         if let Some(e) = &p.row.eval {
             last_eval = format!("  eval success {:.2} cost {:.2}", e.success_rate, e.mean_cost);
+            if let Some(s) = &p.row.eval_sampled {
+                last_eval.push_str(&format!(" (sampled {:.2})", s.success_rate));
+            }
         }
         bar.set_message(format!("train return {:.1} success {:.2} lambda {:.2}{last_eval}", p.row.train_return, p.row.train_success, p.row.lagrange));
         !stop.load(Ordering::SeqCst)
@@ -155,8 +317,9 @@ pub fn run(a: TrainArgs) -> anyhow::Result<ExitCode> {
         Err(e) => return Err(e.into()),
     }
     let e = run.evaluate()?;
+    let sampled = if run.config().eval_sampled { Some(run.evaluate_sampled()?) } else { None };
     if a.json {
-        crate::output::print_json(&serde_json::json!({ "dir": dir.0, "steps": run.steps(), "eval": e }))?;
+        crate::output::print_json(&serde_json::json!({ "dir": dir.0, "steps": run.steps(), "eval": e, "eval_sampled": sampled }))?;
     } else {
         println!("{} expert on {} after {} steps: {}", run.config().algo.name(), run.config().env, run.steps(), dir.0.join("expert.safetensors").display());
         println!("success rate      {:.3} ({} episodes, deterministic)", e.success_rate, e.episodes);
@@ -166,6 +329,9 @@ pub fn run(a: TrainArgs) -> anyhow::Result<ExitCode> {
             println!("route completion  {r:.3}");
         }
         println!("stall rate        {:.3}", e.stall_rate);
+        if let Some(s) = sampled {
+            println!("sampled: success  {:.3}, cost {:.3}, route completion {}", s.success_rate, s.mean_cost, s.route_completion.map_or("-".into(), |r| format!("{r:.3}")));
+        }
         println!("best checkpoint   {}", dir.0.join("best.safetensors").display());
     }
     Ok(ExitCode::SUCCESS)

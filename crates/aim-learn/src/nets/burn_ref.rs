@@ -7,6 +7,7 @@
 
 use super::loss::{Loss, OutAct};
 use super::params::{AdamConfig, ParamSet};
+use super::Activation;
 use burn::module::{Module, Param};
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::nn::pool::{MaxPool2d, MaxPool2dConfig};
@@ -112,13 +113,16 @@ struct MlpModule {
 impl MlpModule {
     /// # Shapes
     /// - x: `[batch, dims[0]]`, output `[batch, dims[last]]`.
-    fn forward(&self, x: Tensor<2>, out_act: OutAct) -> Tensor<2> {
+    fn forward(&self, x: Tensor<2>, hidden_act: Activation, out_act: OutAct) -> Tensor<2> {
         let nl = self.layers.len();
         let mut h = x;
         for (i, l) in self.layers.iter().enumerate() {
             h = l.forward(h);
             if i + 1 < nl {
-                h = relu(h);
+                h = match hidden_act {
+                    Activation::Relu => relu(h),
+                    Activation::Tanh => h.tanh(),
+                };
             }
         }
         match out_act {
@@ -132,6 +136,7 @@ impl MlpModule {
 #[derive(Clone)]
 pub(crate) struct BurnMlp {
     dims: Vec<usize>,
+    hidden_act: Activation,
     out_act: OutAct,
     model: Option<MlpModule>,
     valid: MlpModule,
@@ -140,7 +145,7 @@ pub(crate) struct BurnMlp {
 }
 
 impl BurnMlp {
-    pub fn new(dims: &[usize], out_act: OutAct, p: &ParamSet, adam_cfg: AdamConfig) -> Self {
+    pub fn new(dims: &[usize], hidden_act: Activation, out_act: OutAct, p: &ParamSet, adam_cfg: AdamConfig) -> Self {
         let dev = train_device();
         let layers = (0..dims.len() - 1)
             .map(|l| linear_from(p.get(2 * l), p.get(2 * l + 1), dims[l], dims[l + 1], &dev))
@@ -148,6 +153,7 @@ impl BurnMlp {
         let model = MlpModule { layers };
         Self {
             dims: dims.to_vec(),
+            hidden_act,
             out_act,
             valid: model.valid(),
             model: Some(model),
@@ -172,7 +178,7 @@ impl BurnMlp {
     pub fn forward(&self, x: &[f32], batch: usize) -> Vec<f32> {
         assert_eq!(x.len(), batch * self.dims[0], "input length is not batch x {}", self.dims[0]);
         let t = Tensor::<2>::from_data(TensorData::new(x.to_vec(), [batch, self.dims[0]]), &inference_device());
-        to_vec(self.valid.forward(t, self.out_act))
+        to_vec(self.valid.forward(t, self.hidden_act, self.out_act))
     }
 
     /// Loss and gradient in the canonical layout (for tests), no update.
@@ -181,7 +187,7 @@ impl BurnMlp {
         let dev = train_device();
         let m = self.model.as_ref().unwrap();
         let xt = Tensor::<2>::from_data(TensorData::new(x.to_vec(), [batch, self.dims[0]]), &dev);
-        let lt = loss_tensor(m.forward(xt, self.out_act), loss, &dev);
+        let lt = loss_tensor(m.forward(xt, self.hidden_act, self.out_act), loss, &dev);
         let grads = lt.backward();
         let mut g = vec![0.0f32; p.len()];
         for (l, layer) in m.layers.iter().enumerate() {
@@ -201,7 +207,7 @@ impl BurnMlp {
         let dev = train_device();
         let m = self.model.take().unwrap();
         let xt = Tensor::<2>::from_data(TensorData::new(x.to_vec(), [batch, self.dims[0]]), &dev);
-        let lt = loss_tensor(m.forward(xt, self.out_act), loss, &dev);
+        let lt = loss_tensor(m.forward(xt, self.hidden_act, self.out_act), loss, &dev);
         let grads = GradientsParams::from_grads(lt.backward(), &m);
         let m = self.optim.step(self.adam_cfg.lr as f64, m, grads);
         self.valid = m.valid();
@@ -219,6 +225,10 @@ impl BurnMlp {
 
     pub fn out_act(&self) -> OutAct {
         self.out_act
+    }
+
+    pub fn hidden_act(&self) -> Activation {
+        self.hidden_act
     }
 
     pub fn adam_cfg(&self) -> AdamConfig {

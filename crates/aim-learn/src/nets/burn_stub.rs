@@ -7,6 +7,7 @@
 
 use super::loss::{Loss, OutAct};
 use super::params::{AdamConfig, ParamSet};
+use super::Activation;
 
 #[cold]
 fn unavailable() -> ! {
@@ -20,7 +21,7 @@ pub(crate) struct BurnMlp {
 }
 
 impl BurnMlp {
-    pub fn new(_dims: &[usize], _out_act: OutAct, _p: &ParamSet, _adam_cfg: AdamConfig) -> Self {
+    pub fn new(_dims: &[usize], _hidden_act: Activation, _out_act: OutAct, _p: &ParamSet, _adam_cfg: AdamConfig) -> Self {
         unavailable()
     }
 
@@ -45,6 +46,10 @@ impl BurnMlp {
     }
 
     pub fn out_act(&self) -> OutAct {
+        unavailable()
+    }
+
+    pub fn hidden_act(&self) -> Activation {
         unavailable()
     }
 

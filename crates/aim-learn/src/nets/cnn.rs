@@ -621,6 +621,17 @@ impl NativeCnn {
         self.repack();
         l as f32
     }
+
+    /// Sum of squares of the gradient of the last [`NativeCnn::loss_and_grad`].
+    pub fn grad_sq_norm(&self) -> f64 {
+        super::dense::sq_norm(&self.grad)
+    }
+
+    /// One Adam step with the held gradient times `scale`.
+    pub fn apply_grad(&mut self, scale: f32) {
+        super::dense::adam_step_scaled(&mut self.adam, &mut self.params.data, &mut self.grad, scale);
+        self.repack();
+    }
 }
 
 #[cfg(test)]

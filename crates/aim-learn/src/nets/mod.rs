@@ -1,6 +1,9 @@
 //! Networks for AIM behind one small interface: the algorithms never touch burn.
 //!
-//! - [`PolicyMlp`]: obs -> 256 -> 256 -> act, ReLU, tanh output; BC by MSE.
+//! - [`PolicyMlp`]: obs -> 256 -> 256 -> act, ReLU, tanh output; BC by MSE. Options
+//!   ([`MlpConfig`]): tanh hidden layers ([`Activation`]), a linear output ([`PolicyOutput`]),
+//!   orthogonal initialisation ([`Init`]), as stable-baselines3's PPO `MlpPolicy`.
+//! - [`ValueMlp`]: a state value, obs -> hidden -> 1 (PPO's critic).
 //! - [`QMlp`]: proxy Q for continuous actions, concat(obs, action) -> 256 -> 256 -> 1.
 //! - [`GridCnn`]: the paper's MiniGrid CNN, as a categorical policy (cross-entropy) or as a
 //!   discrete proxy Q (one output per action).
@@ -37,6 +40,8 @@ pub use categorical::Categorical;
 pub use cnn::GRID;
 pub use error::NetError;
 pub use params::{Adam, AdamConfig, OptimizerState, ParamSet, ParamSpec};
+pub(crate) use dense::sq_norm;
+pub use dense::serial;
 pub use rng::{SplitMix64, UniformRng};
 
 use burn_ref::{BurnCnn, BurnMlp};
@@ -107,7 +112,70 @@ pub fn init_threads(n: Option<usize>) -> usize {
     rayon::current_num_threads()
 }
 
-/// Configuration of an MLP ([`PolicyMlp`] or [`QMlp`]).
+/// The activation of an MLP's hidden layers.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum Activation {
+    /// `max(x, 0)` (the paper's networks, the default).
+    #[default]
+    Relu,
+    /// `tanh(x)` (stable-baselines3's `MlpPolicy` for PPO and A2C).
+    Tanh,
+}
+
+impl Activation {
+    /// The name in configurations and expert files (`relu`, `tanh`).
+    pub fn name(self) -> &'static str {
+        match self {
+            Activation::Relu => "relu",
+            Activation::Tanh => "tanh",
+        }
+    }
+}
+
+/// What [`PolicyMlp`]'s last layer applies (the Gaussian mean of a PPO actor, or a BC policy's
+/// action).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum PolicyOutput {
+    /// `tanh`: bounded actions (the default).
+    #[default]
+    Tanh,
+    /// No activation (stable-baselines3's `action_net`): the caller clips where it must.
+    Linear,
+}
+
+impl PolicyOutput {
+    /// The name in configurations and expert files (`tanh`, `linear`).
+    pub fn name(self) -> &'static str {
+        match self {
+            PolicyOutput::Tanh => "tanh",
+            PolicyOutput::Linear => "linear",
+        }
+    }
+
+    fn out_act(self) -> OutAct {
+        match self {
+            PolicyOutput::Tanh => OutAct::Tanh,
+            PolicyOutput::Linear => OutAct::Identity,
+        }
+    }
+}
+
+/// How an MLP's weights start.
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Init {
+    /// PyTorch's `nn.Linear` default: weights and biases U(-1/sqrt(in), 1/sqrt(in)).
+    #[default]
+    Torch,
+    /// `torch.nn.init.orthogonal_` on every weight (the hidden layers' with `hidden_gain`, the
+    /// last layer's with `out_gain`), biases 0: stable-baselines3's `ortho_init` (gains
+    /// sqrt(2) hidden, 0.01 for the action mean, 1 for a value).
+    Orthogonal { hidden_gain: f32, out_gain: f32 },
+}
+
+/// Configuration of an MLP ([`PolicyMlp`], [`QMlp`] or [`ValueMlp`]).
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct MlpConfig {
     /// Observation size.
@@ -120,12 +188,54 @@ pub struct MlpConfig {
     pub adam: AdamConfig,
     /// Implementation.
     pub engine: Engine,
+    /// Hidden activation (default ReLU).
+    #[serde(default)]
+    pub activation: Activation,
+    /// [`PolicyMlp`]'s output (default tanh; the other networks' output is always linear).
+    #[serde(default)]
+    pub output: PolicyOutput,
+    /// Weight initialisation (default PyTorch's).
+    #[serde(default)]
+    pub init: Init,
 }
 
 impl MlpConfig {
-    /// Two hidden layers of 256, Adam lr 1e-4, native engine.
+    /// Two hidden layers of 256, ReLU, Adam lr 1e-4, PyTorch init, native engine.
     pub fn new(obs_dim: usize, act_dim: usize) -> Self {
-        Self { obs_dim, act_dim, hidden: vec![256, 256], adam: AdamConfig::default(), engine: Engine::Native }
+        Self {
+            obs_dim,
+            act_dim,
+            hidden: vec![256, 256],
+            adam: AdamConfig::default(),
+            engine: Engine::Native,
+            activation: Activation::Relu,
+            output: PolicyOutput::Tanh,
+            init: Init::Torch,
+        }
+    }
+
+    /// Replaces the hidden activation.
+    pub fn with_activation(mut self, activation: Activation) -> Self {
+        self.activation = activation;
+        self
+    }
+
+    /// Replaces [`PolicyMlp`]'s output activation.
+    pub fn with_output(mut self, output: PolicyOutput) -> Self {
+        self.output = output;
+        self
+    }
+
+    /// Replaces the initialisation.
+    pub fn with_init(mut self, init: Init) -> Self {
+        self.init = init;
+        self
+    }
+
+    /// Replaces Adam's epsilon.
+    pub fn with_adam_eps(mut self, eps: f32) -> Self {
+        self.adam.eps = eps;
+        self
     }
 
     /// Replaces the hidden widths.
@@ -190,13 +300,34 @@ impl MlpCore {
     fn new(dims: &[usize], out_act: OutAct, cfg: &MlpConfig, seed: u64) -> Self {
         assert!(dims.iter().all(|&d| d > 0), "layer widths must be positive: {dims:?}");
         cfg.engine.require();
-        let p = dense::mlp_init(dims, seed);
+        let p = dense::mlp_init_with(dims, cfg.init, seed);
         match cfg.engine {
-            Engine::Native => MlpCore::Native(NativeMlp::new(dims, out_act, p, cfg.adam)),
+            Engine::Native => MlpCore::Native(NativeMlp::new(dims, cfg.activation, out_act, p, cfg.adam)),
             Engine::Burn => {
-                MlpCore::Burn(Box::new(BurnMlp::new(dims, out_act, &p, cfg.adam)), p)
+                MlpCore::Burn(Box::new(BurnMlp::new(dims, cfg.activation, out_act, &p, cfg.adam)), p)
             }
         }
+    }
+
+    /// The native network, for the two-phase steps (a held gradient, then an update) that only
+    /// it has.
+    fn native(&mut self) -> Result<&mut NativeMlp, NetError> {
+        match self {
+            MlpCore::Native(m) => Ok(m),
+            MlpCore::Burn(..) => Err(two_phase_needs_native()),
+        }
+    }
+
+    fn grad_sq_norm(&self) -> Result<f64, NetError> {
+        match self {
+            MlpCore::Native(m) => Ok(m.grad_sq_norm()),
+            MlpCore::Burn(..) => Err(two_phase_needs_native()),
+        }
+    }
+
+    fn apply_grad(&mut self, scale: f32) -> Result<(), NetError> {
+        self.native()?.apply_grad(scale);
+        Ok(())
     }
 
     fn forward(&self, x: &[f32], batch: usize) -> Vec<f32> {
@@ -217,7 +348,7 @@ impl MlpCore {
     fn input_grad(&self, x: &[f32], batch: usize, dout: &[f32]) -> Vec<f32> {
         match self {
             MlpCore::Native(m) => m.input_grad(x, batch, dout),
-            MlpCore::Burn(m, _) => NativeMlp::new(m.dims(), m.out_act(), self.params(), m.adam_cfg()).input_grad(x, batch, dout),
+            MlpCore::Burn(m, _) => NativeMlp::new(m.dims(), m.hidden_act(), m.out_act(), self.params(), m.adam_cfg()).input_grad(x, batch, dout),
         }
     }
 
@@ -242,8 +373,8 @@ impl MlpCore {
             }
             MlpCore::Burn(m, template) => {
                 assert_eq!(template.specs, p.specs);
-                let (dims, act, cfg) = (m.dims().to_vec(), m.out_act(), m.adam_cfg());
-                **m = BurnMlp::new(&dims, act, &p, cfg);
+                let (dims, hidden, act, cfg) = (m.dims().to_vec(), m.hidden_act(), m.out_act(), m.adam_cfg());
+                **m = BurnMlp::new(&dims, hidden, act, &p, cfg);
             }
         }
     }
@@ -274,12 +405,17 @@ impl MlpCore {
     }
 }
 
+fn two_phase_needs_native() -> NetError {
+    NetError::Unsupported("a gradient held apart from its update (e.g. one gradient-norm clip over several networks) needs the native engine".into())
+}
+
 fn batch_of(len: usize, per: usize, what: &str) -> usize {
     assert!(per > 0 && len.is_multiple_of(per), "{what}: length {len} is not a multiple of {per}");
     len / per
 }
 
-/// Deterministic continuous policy: obs -> hidden (ReLU) -> act, tanh output.
+/// Deterministic continuous policy: obs -> hidden (ReLU or tanh) -> act, tanh or linear output
+/// ([`MlpConfig::output`]).
 #[derive(Clone)]
 pub struct PolicyMlp {
     cfg: MlpConfig,
@@ -294,7 +430,7 @@ impl PolicyMlp {
         let mut dims = vec![cfg.obs_dim];
         dims.extend(&cfg.hidden);
         dims.push(cfg.act_dim);
-        Self { cfg: cfg.clone(), core: MlpCore::new(&dims, OutAct::Tanh, cfg, seed) }
+        Self { cfg: cfg.clone(), core: MlpCore::new(&dims, cfg.output.out_act(), cfg, seed) }
     }
 
     /// The configuration.
@@ -340,6 +476,31 @@ impl PolicyMlp {
     pub fn output_grad_step(&mut self, obs: &[f32], dy: &[f32]) -> f32 {
         let b = batch_of(obs.len(), self.cfg.obs_dim, "observations");
         self.core.step(obs, b, &Loss::OutputGrad { dy })
+    }
+
+    /// The gradient of a loss given by its output gradient, held for [`Self::apply_grad`]
+    /// instead of stepped: one forward of `obs`, `dy = f(outputs)` (`d loss / d outputs`,
+    /// `[batch, act_dim]`, after the output activation), one backward. With
+    /// [`Self::grad_sq_norm`] and [`Self::apply_grad`] a caller updates several networks from
+    /// one loss (PPO's actor, critic and spread under one gradient-norm clip). Native engine
+    /// only ([`NetError::Unsupported`] otherwise).
+    pub fn grad_through(&mut self, obs: &[f32], f: impl FnOnce(&[f32]) -> Vec<f32>) -> Result<(), NetError> {
+        let b = batch_of(obs.len(), self.cfg.obs_dim, "observations");
+        let m = self.core.native()?;
+        let y = m.forward_keep(obs, b);
+        let dy = f(&y);
+        m.grad_from_output(obs, b, &dy);
+        Ok(())
+    }
+
+    /// The sum of squares of the gradient held by [`Self::grad_through`].
+    pub fn grad_sq_norm(&self) -> Result<f64, NetError> {
+        self.core.grad_sq_norm()
+    }
+
+    /// One Adam step with the held gradient times `scale` (1: the gradient as it is).
+    pub fn apply_grad(&mut self, scale: f32) -> Result<(), NetError> {
+        self.core.apply_grad(scale)
     }
 
     /// Copy of the weights.
@@ -457,7 +618,8 @@ impl QMlp {
     }
 }
 
-/// A state-value network: obs -> hidden (ReLU) -> 1, no output activation (`cfg.act_dim` unused).
+/// A state-value network: obs -> hidden (ReLU or tanh) -> 1, no output activation
+/// (`cfg.act_dim` and `cfg.output` unused).
 #[derive(Clone)]
 pub struct ValueMlp {
     cfg: MlpConfig,
@@ -485,6 +647,28 @@ impl ValueMlp {
     pub fn regression_step(&mut self, obs: &[f32], targets: &[f32]) -> f32 {
         let b = batch_of(obs.len(), self.cfg.obs_dim, "observations");
         self.core.step(obs, b, &Loss::Mse { target: targets })
+    }
+
+    /// The gradient of `mean_i (V(s_i) - targets[i])^2`, held for [`Self::apply_grad`] (see
+    /// [`PolicyMlp::grad_through`]). Returns the loss. Native engine only.
+    pub fn regression_grad(&mut self, obs: &[f32], targets: &[f32]) -> Result<f32, NetError> {
+        let b = batch_of(obs.len(), self.cfg.obs_dim, "observations");
+        Ok(self.core.native()?.loss_and_grad(obs, b, &Loss::Mse { target: targets }) as f32)
+    }
+
+    /// The sum of squares of the gradient held by [`Self::regression_grad`].
+    pub fn grad_sq_norm(&self) -> Result<f64, NetError> {
+        self.core.grad_sq_norm()
+    }
+
+    /// One Adam step with the held gradient times `scale`.
+    pub fn apply_grad(&mut self, scale: f32) -> Result<(), NetError> {
+        self.core.apply_grad(scale)
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &MlpConfig {
+        &self.cfg
     }
 
     /// Copy of the weights.
@@ -632,6 +816,44 @@ impl GridCnn {
     /// state value). Returns the loss before the step.
     pub fn value_step(&mut self, images: &[f32], targets: &[f32]) -> f32 {
         self.step(images, &Loss::Mse { target: targets })
+    }
+
+    fn held_grad(&mut self, images: &[f32], loss: &Loss) -> Result<f32, NetError> {
+        let b = self.batch(images);
+        match &mut self.core {
+            CnnCore::Native(m) => Ok(m.loss_and_grad(images, b, loss) as f32),
+            CnnCore::Burn(..) => Err(two_phase_needs_native()),
+        }
+    }
+
+    /// [`Self::output_grad_step`]'s gradient, held for [`Self::apply_grad`] instead of stepped
+    /// (see [`PolicyMlp::grad_through`]). Native engine only.
+    pub fn output_grad(&mut self, images: &[f32], dy: &[f32]) -> Result<f32, NetError> {
+        self.held_grad(images, &Loss::OutputGrad { dy })
+    }
+
+    /// [`Self::value_step`]'s gradient, held for [`Self::apply_grad`]. Native engine only.
+    pub fn value_grad(&mut self, images: &[f32], targets: &[f32]) -> Result<f32, NetError> {
+        self.held_grad(images, &Loss::Mse { target: targets })
+    }
+
+    /// The sum of squares of the gradient held.
+    pub fn grad_sq_norm(&self) -> Result<f64, NetError> {
+        match &self.core {
+            CnnCore::Native(m) => Ok(m.grad_sq_norm()),
+            CnnCore::Burn(..) => Err(two_phase_needs_native()),
+        }
+    }
+
+    /// One Adam step with the held gradient times `scale`.
+    pub fn apply_grad(&mut self, scale: f32) -> Result<(), NetError> {
+        match &mut self.core {
+            CnnCore::Native(m) => {
+                m.apply_grad(scale);
+                Ok(())
+            }
+            CnnCore::Burn(..) => Err(two_phase_needs_native()),
+        }
     }
 
     /// Copy of the weights.

@@ -3,7 +3,7 @@
 
 use super::burn_ref::{BurnCnn, BurnMlp};
 use super::cnn::{cnn_init, NativeCnn};
-use super::dense::{mlp_init, NativeMlp};
+use super::dense::{mlp_init, mlp_init_with, orthogonal, tanh_fast, NativeMlp};
 use super::loss::{Loss, OutAct};
 use super::*;
 
@@ -101,10 +101,14 @@ fn init_is_pytorch_like_and_seeded() {
 const AGREE: f32 = 1e-4;
 
 fn check_mlp_against_burn(dims: &[usize], act: OutAct, batch: usize, loss: Loss, x: &[f32]) {
-    let p = mlp_init(dims, 11);
+    check_mlp_against_burn_with(dims, Activation::Relu, act, batch, loss, x, &mlp_init(dims, 11));
+}
+
+fn check_mlp_against_burn_with(dims: &[usize], hidden: Activation, act: OutAct, batch: usize, loss: Loss, x: &[f32], p: &ParamSet) {
+    let p = p.clone();
     let adam = AdamConfig { lr: 1e-3, ..AdamConfig::default() };
-    let mut n = NativeMlp::new(dims, act, p.clone(), adam);
-    let mut b = BurnMlp::new(dims, act, &p, adam);
+    let mut n = NativeMlp::new(dims, hidden, act, p.clone(), adam);
+    let mut b = BurnMlp::new(dims, hidden, act, &p, adam);
     let yn = n.forward(x, batch);
     let yb = b.forward(x, batch);
     let e = rel_err(&yn, &yb, 1e-3);
@@ -151,6 +155,218 @@ fn qmlp_matches_burn_weighted() {
     w[3] = 0.0; // masked sample
     let loss = Loss::WeightedSq { index: None, targets: &t, weights: &w };
     check_mlp_against_burn(&dims, OutAct::Identity, batch, loss, &x);
+}
+
+/// stable-baselines3's PPO actor: tanh hidden layers, linear Gaussian mean, orthogonal init
+/// (gains sqrt(2) and 0.01), on the clipped surrogate's kind of loss (an output gradient) and on
+/// BC's MSE.
+#[test]
+fn sb3_shaped_actor_matches_burn() {
+    let dims = [259, 64, 64, 2];
+    let batch = 256;
+    let x = uniform(14, batch * 259, 0.0, 1.0);
+    let dy = uniform(15, batch * 2, -1.0 / batch as f32, 1.0 / batch as f32);
+    let t = uniform(16, batch * 2, -1.5, 1.5);
+    let ortho = mlp_init_with(&dims, Init::Orthogonal { hidden_gain: 2f32.sqrt(), out_gain: 0.01 }, 3);
+    check_mlp_against_burn_with(&dims, Activation::Tanh, OutAct::Identity, batch, Loss::OutputGrad { dy: &dy }, &x, &ortho);
+    // PyTorch init (larger last layer, so the MSE moves the outputs visibly).
+    check_mlp_against_burn_with(&dims, Activation::Tanh, OutAct::Identity, batch, Loss::Mse { target: &t }, &x, &mlp_init(&dims, 4));
+    // Tanh hidden with the tanh output too, and a deeper net.
+    let dims = [7, 16, 16, 16, 3];
+    let x = uniform(17, 9 * 7, -2.0, 2.0);
+    let t = uniform(18, 9 * 3, -0.9, 0.9);
+    check_mlp_against_burn_with(&dims, Activation::Tanh, OutAct::Tanh, 9, Loss::Mse { target: &t }, &x, &mlp_init(&dims, 5));
+}
+
+/// stable-baselines3's PPO critic: tanh hidden layers, one linear output, orthogonal init
+/// (gains sqrt(2) and 1), plain MSE on returns.
+#[test]
+fn sb3_shaped_critic_matches_burn() {
+    let dims = [259, 64, 64, 1];
+    let batch = 256;
+    let x = uniform(19, batch * 259, 0.0, 1.0);
+    let t = uniform(20, batch, -10.0, 30.0);
+    let ortho = mlp_init_with(&dims, Init::Orthogonal { hidden_gain: 2f32.sqrt(), out_gain: 1.0 }, 6);
+    check_mlp_against_burn_with(&dims, Activation::Tanh, OutAct::Identity, batch, Loss::Mse { target: &t }, &x, &ortho);
+}
+
+#[test]
+fn tanh_hidden_gradient_matches_finite_differences() {
+    let dims = [6, 16, 16, 3];
+    let batch = 5;
+    let x = uniform(23, batch * 6, -1.5, 1.5);
+    let t = uniform(24, batch * 3, -2.0, 2.0);
+    let p = mlp_init(&dims, 7);
+    let loss = Loss::Mse { target: &t };
+    for out in [OutAct::Identity, OutAct::Tanh] {
+        let mut m = NativeMlp::new(&dims, Activation::Tanh, out, p.clone(), AdamConfig::default());
+        m.loss_and_grad(&x, batch, &loss);
+        let g = m.grad().to_vec();
+        let mut probe = m.clone();
+        fd_check(p.len(), &g, |i, d| {
+            probe.params.data[i] = p.data[i] + d;
+            let l = probe.loss_and_grad(&x, batch, &loss);
+            probe.params.data[i] = p.data[i];
+            l
+        }, 1e-2, "tanh MLP");
+        // dL/dx too (the TD3-style actor's path through a tanh Q-MLP).
+        let dout = uniform(25, batch * 3, -1.0, 1.0);
+        let gx = m.input_grad(&x, batch, &dout);
+        let f = |xs: &[f32]| -> f64 { m.forward(xs, batch).iter().zip(&dout).map(|(y, d)| (y * d) as f64).sum() };
+        for k in (0..x.len()).step_by(7) {
+            let (mut a, mut b) = (x.clone(), x.clone());
+            a[k] += 1e-2;
+            b[k] -= 1e-2;
+            let fd = (f(&a) - f(&b)) / 2e-2;
+            assert!((fd - gx[k] as f64).abs() <= 1e-3 + 3e-2 * fd.abs(), "dx[{k}]: {} vs {fd}", gx[k]);
+        }
+    }
+}
+
+#[test]
+fn fast_tanh_is_close_to_libm_and_bounded() {
+    let mut worst = 0.0f32;
+    let mut x = -12.0f32;
+    while x <= 12.0 {
+        let (a, b) = (tanh_fast(x), x.tanh());
+        assert!(a.abs() <= 1.0, "tanh_fast({x}) = {a}");
+        worst = worst.max((a - b).abs());
+        x += 1.3e-4;
+    }
+    for x in [0.0f32, 1e-30, -1e-8, 3.9e-4, 4.1e-4, f32::INFINITY, f32::NEG_INFINITY] {
+        assert!((tanh_fast(x) - x.tanh()).abs() <= 1e-6, "{x}");
+    }
+    assert!(tanh_fast(f32::NAN).is_nan());
+    eprintln!("tanh_fast: max abs error {worst:e}");
+    assert!(worst < 5e-7, "tanh_fast differs from f32::tanh by up to {worst}");
+    // Odd, like tanh.
+    assert_eq!(tanh_fast(-0.7), -tanh_fast(0.7));
+}
+
+#[test]
+fn orthogonal_init_is_orthonormal_with_its_gain() {
+    for (rows, cols) in [(64usize, 259usize), (64, 64), (2, 64), (300, 7)] {
+        let gain = 1.7f32;
+        let w = orthogonal(rows, cols, gain, &mut SplitMix64::new(3));
+        assert_eq!(w.len(), rows * cols);
+        // The shorter side's vectors are orthonormal (times the gain).
+        let (n_vec, len, at): (usize, usize, Box<dyn Fn(usize, usize) -> f32>) = if rows <= cols {
+            (rows, cols, Box::new(|v, i| w[v * cols + i]))
+        } else {
+            (cols, rows, Box::new(|v, i| w[i * cols + v]))
+        };
+        for a in 0..n_vec {
+            for b in 0..n_vec {
+                let d: f64 = (0..len).map(|i| at(a, i) as f64 * at(b, i) as f64).sum::<f64>() / (gain as f64).powi(2);
+                let want = if a == b { 1.0 } else { 0.0 };
+                assert!((d - want).abs() < 1e-5, "{rows}x{cols}: <{a},{b}> = {d}");
+            }
+        }
+    }
+    // Through the network: seeded, biases 0, the last layer's gain its own.
+    let cfg = MlpConfig::new(259, 2).with_hidden(&[64, 64]).with_init(Init::Orthogonal { hidden_gain: 2f32.sqrt(), out_gain: 0.01 });
+    let (a, b) = (PolicyMlp::new(&cfg, 1).params(), PolicyMlp::new(&cfg, 1).params());
+    assert_eq!(a, b);
+    assert_ne!(a, PolicyMlp::new(&cfg, 2).params());
+    for i in [1, 3, 5] {
+        assert!(a.get(i).iter().all(|&v| v == 0.0), "bias {i}");
+    }
+    let row_norm = |w: &[f32], n_in: usize| w[..n_in].iter().map(|v| v * v).sum::<f32>().sqrt();
+    assert!((row_norm(a.get(0), 259) - 2f32.sqrt()).abs() < 1e-4);
+    assert!((row_norm(a.get(4), 64) - 0.01).abs() < 1e-6);
+    // Same weights on the burn engine.
+    assert_eq!(a, PolicyMlp::new(&cfg.clone().with_engine(Engine::Burn), 1).params());
+}
+
+#[test]
+fn linear_output_is_unbounded_and_tanh_hidden_differs() {
+    let cfg = MlpConfig::new(4, 2).with_hidden(&[8]).with_output(PolicyOutput::Linear).with_lr(1e-2);
+    let mut p = PolicyMlp::new(&cfg, 1);
+    let x = [0.3f32, -0.2, 0.5, 0.9];
+    // Fit a target outside [-1, 1]: only a linear output reaches it.
+    let t = [2.5f32, -3.0];
+    for _ in 0..3000 {
+        p.bc_step(&x, &t);
+    }
+    let y = p.act(&x);
+    assert!((y[0] - 2.5).abs() < 0.05 && (y[1] + 3.0).abs() < 0.05, "{y:?}");
+    // Same weights, tanh hidden: another function.
+    let relu = PolicyMlp::new(&MlpConfig::new(4, 2).with_hidden(&[8]), 1);
+    let tanh = PolicyMlp::new(&MlpConfig::new(4, 2).with_hidden(&[8]).with_activation(Activation::Tanh), 1);
+    assert_eq!(relu.params(), tanh.params());
+    assert_ne!(relu.act(&x), tanh.act(&x));
+}
+
+#[test]
+fn held_gradients_step_like_the_one_call_steps() {
+    // grad_through + apply_grad(1) is output_grad_step, bit for bit; regression_grad +
+    // apply_grad(1) is regression_step; a scale multiplies the gradient Adam sees.
+    let cfg = MlpConfig::new(6, 2).with_hidden(&[16, 16]).with_activation(Activation::Tanh).with_output(PolicyOutput::Linear).with_lr(1e-2);
+    let x = uniform(90, 32 * 6, -1.0, 1.0);
+    let dy = uniform(91, 32 * 2, -0.1, 0.1);
+    let (mut a, mut b) = (PolicyMlp::new(&cfg, 4), PolicyMlp::new(&cfg, 4));
+    for _ in 0..3 {
+        a.output_grad_step(&x, &dy);
+        let before = b.forward(&x);
+        let mut seen = Vec::new();
+        b.grad_through(&x, |y| {
+            seen = y.to_vec();
+            dy.clone()
+        })
+        .unwrap();
+        assert_eq!(seen, before, "the closure sees the outputs");
+        b.apply_grad(1.0).unwrap();
+    }
+    assert_eq!(a.params(), b.params());
+    // The gradient norm is that of the held gradient.
+    b.grad_through(&x, |_| dy.clone()).unwrap();
+    let n2 = b.grad_sq_norm().unwrap();
+    assert!(n2 > 0.0 && n2.is_finite());
+    let vcfg = MlpConfig::new(6, 1).with_hidden(&[16]).with_activation(Activation::Tanh).with_lr(1e-2);
+    let t = uniform(92, 32, -3.0, 3.0);
+    let (mut u, mut v) = (ValueMlp::new(&vcfg, 5), ValueMlp::new(&vcfg, 5));
+    for _ in 0..3 {
+        let l1 = u.regression_step(&x, &t);
+        let l2 = v.regression_grad(&x, &t).unwrap();
+        assert_eq!(l1, l2);
+        v.apply_grad(1.0).unwrap();
+    }
+    assert_eq!(u.params(), v.params());
+    // Adam is invariant to a constant gradient scale, except through eps: with a large eps the
+    // scaled step is smaller.
+    let big_eps = vcfg.clone().with_adam_eps(1.0);
+    let (mut s1, mut s2) = (ValueMlp::new(&big_eps, 5), ValueMlp::new(&big_eps, 5));
+    let p0 = s1.params();
+    s1.regression_grad(&x, &t).unwrap();
+    s1.apply_grad(1.0).unwrap();
+    s2.regression_grad(&x, &t).unwrap();
+    s2.apply_grad(0.1).unwrap();
+    let moved = |p: &ParamSet| p.data.iter().zip(&p0.data).map(|(a, b)| (a - b).abs()).sum::<f32>();
+    assert!(moved(&s2.params()) < moved(&s1.params()));
+    // The CNN holds its gradient too.
+    let mut c1 = GridCnn::new(&CnnConfig::new(3, 1), 2);
+    let mut c2 = c1.clone();
+    let imgs = images(93, 8, 3);
+    let tv = uniform(94, 8, -1.0, 1.0);
+    c1.value_step(&imgs, &tv);
+    c2.value_grad(&imgs, &tv).unwrap();
+    c2.apply_grad(1.0).unwrap();
+    assert_eq!(c1.params(), c2.params());
+    // Burn does not.
+    let mut burn = PolicyMlp::new(&cfg.clone().with_engine(Engine::Burn), 4);
+    assert!(matches!(burn.grad_through(&x, |_| dy.clone()), Err(NetError::Unsupported(_))));
+}
+
+#[test]
+fn mlp_configs_without_the_new_fields_still_read() {
+    // A configuration saved before the activation, output and init existed.
+    let old = r#"{"obs_dim":3,"act_dim":2,"hidden":[4],"adam":{"lr":0.001,"beta1":0.9,"beta2":0.999,"eps":1e-8},"engine":"Native"}"#;
+    let c: MlpConfig = serde_json::from_str(old).unwrap();
+    assert_eq!(c, MlpConfig::new(3, 2).with_hidden(&[4]).with_lr(1e-3));
+    assert_eq!((c.activation, c.output, c.init), (Activation::Relu, PolicyOutput::Tanh, Init::Torch));
+    let new = MlpConfig::new(3, 2).with_activation(Activation::Tanh).with_output(PolicyOutput::Linear).with_init(Init::Orthogonal { hidden_gain: 1.5, out_gain: 0.01 });
+    let back: MlpConfig = serde_json::from_str(&serde_json::to_string(&new).unwrap()).unwrap();
+    assert_eq!(back, new);
 }
 
 fn check_cnn_against_burn(c: usize, n: usize, batch: usize, loss: Loss, x: &[f32]) {
@@ -263,7 +479,7 @@ fn mlp_gradient_matches_finite_differences() {
     let t = uniform(21, batch * 3, -0.9, 0.9);
     let p = mlp_init(&dims, 3);
     let loss = Loss::Mse { target: &t };
-    let mut m = NativeMlp::new(&dims, OutAct::Tanh, p.clone(), AdamConfig::default());
+    let mut m = NativeMlp::new(&dims, Activation::Relu, OutAct::Tanh, p.clone(), AdamConfig::default());
     m.loss_and_grad(&x, batch, &loss);
     let g = m.grad().to_vec();
     let mut probe = m.clone();
@@ -279,7 +495,7 @@ fn mlp_gradient_matches_finite_differences() {
     let dims = [6, 16, 16, 1];
     let p = mlp_init(&dims, 4);
     let loss = Loss::WeightedSq { index: None, targets: &tq, weights: &w };
-    let mut m = NativeMlp::new(&dims, OutAct::Identity, p.clone(), AdamConfig::default());
+    let mut m = NativeMlp::new(&dims, Activation::Relu, OutAct::Identity, p.clone(), AdamConfig::default());
     m.loss_and_grad(&x, batch, &loss);
     let g = m.grad().to_vec();
     let mut probe = m.clone();
