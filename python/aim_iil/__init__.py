@@ -105,7 +105,9 @@ def _unwrap(env) -> "_native.Env":
 class Expert:
     """A simulated human acting on an aim environment's current state: `bfs` (MiniGrid),
     `planner`, `ppo`, `ppo-sampled` (MetaDrive), a shipped neural expert (`neural`,
-    `neural-paper`, `neural-sampled`) or an expert file trained with `aim expert train`."""
+    `neural-paper`, `neural-sampled`), an expert file trained with `aim expert train`, or a
+    stable-baselines3 zip (`sb3:FILE.zip` acts as `predict(deterministic=True)`,
+    `sb3-sampled:FILE.zip` samples; PPO/A2C MlpPolicy and CnnPolicy, DQN; no torch needed)."""
 
     def __init__(self, env, name: str, seed: int = 0):
         self._env = _unwrap(env)

@@ -17,6 +17,8 @@ pub enum TrainError {
     #[error(transparent)]
     ExpertFile(#[from] crate::neural_expert::ExpertFileError),
     #[error(transparent)]
+    Sb3(#[from] crate::sb3::Sb3Error),
+    #[error(transparent)]
     Net(#[from] crate::nets::NetError),
     #[error(transparent)]
     State(#[from] crate::algo::StateError),
@@ -39,6 +41,7 @@ impl From<crate::neural_expert::MakeExpertError> for TrainError {
         match e {
             crate::neural_expert::MakeExpertError::File(e) => TrainError::ExpertFile(e),
             crate::neural_expert::MakeExpertError::Expert(e) => TrainError::Expert(e),
+            crate::neural_expert::MakeExpertError::Sb3(e) => TrainError::Sb3(e),
         }
     }
 }

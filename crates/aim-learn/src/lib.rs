@@ -19,6 +19,7 @@ pub mod metrics;
 pub mod nets;
 pub mod neural_expert;
 pub mod ppo;
+pub mod sb3;
 pub mod session;
 pub mod state;
 pub mod steplog;

@@ -14,6 +14,39 @@ pub enum Command {
     Eval(EvalArgs),
     /// Train a neural expert on the agent's own observation (PPO or PPO-Lagrangian).
     Train(Box<super::expert_train::TrainArgs>),
+    /// Write an MLP expert as a stable-baselines3 zip (`PPO.load(FILE)` reads it).
+    Export(ExportArgs),
+}
+
+#[derive(Debug, clap::Args)]
+pub struct ExportArgs {
+    /// Environment id the expert acts in (its spaces go into the zip).
+    #[arg(long)]
+    env: String,
+    /// The expert: the path of an expert file or a shipped expert's name.
+    #[arg(long)]
+    expert: String,
+    /// Where to write the SB3 zip.
+    #[arg(long, value_name = "FILE.zip")]
+    sb3: std::path::PathBuf,
+}
+
+/// `aim expert export`: an expert file as an SB3 zip, checked by reading it back.
+fn export(args: ExportArgs) -> anyhow::Result<ExitCode> {
+    let env = aim_envs::make(&args.env)?;
+    let policy = aim_learn::neural_expert::load_policy(&args.env, &args.expert)?
+        .with_context(|| format!("--expert {}: not an expert file nor a shipped neural expert of {}", args.expert, args.env))?;
+    let bytes = aim_learn::sb3::export::to_sb3_zip(&policy, &env.observation_space(), &env.action_space()).with_context(|| format!("--expert {}", args.expert))?;
+    // Read back by our own SB3 reader: the same actions on the environment's first observation.
+    let back = aim_learn::sb3::Sb3Policy::from_bytes(&bytes, &args.sb3).context("the written zip does not read back")?;
+    back.check_env(&*env, &args.sb3)?;
+    let mut probe = aim_envs::make(&args.env)?;
+    let (obs, _) = probe.reset(Some(0));
+    let (ours, theirs) = (policy.act(&aim_learn::agent::encode_obs(&obs), None), back.act(&back.input(&obs), None));
+    anyhow::ensure!(ours.iter().zip(&theirs).all(|(a, b)| (a - b).abs() <= 1e-5), "the written zip acts {theirs:?}, the expert {ours:?}");
+    aim_learn::state::write_atomic(&args.sb3, &bytes)?;
+    println!("wrote {} ({} bytes): stable-baselines3 PPO MlpPolicy of {} ({})", args.sb3.display(), bytes.len(), args.expert, args.env);
+    Ok(ExitCode::SUCCESS)
 }
 
 #[derive(Debug, clap::Args)]
@@ -167,7 +200,11 @@ pub fn run(cmd: Command) -> anyhow::Result<ExitCode> {
     if let Command::Train(args) = cmd {
         return super::expert_train::run(*args);
     }
-    let Command::Eval(args) = cmd else { unreachable!() };
+    let args = match cmd {
+        Command::Eval(args) => args,
+        Command::Export(args) => return export(args),
+        Command::Train(_) => unreachable!(),
+    };
     let options = MakeOptions {
         actions: args.actions.or_else(|| args.expert.as_deref().and_then(|e| aim_learn::neural_expert::action_set(&args.env, e))).unwrap_or_default(),
         split: args.split,
