@@ -39,7 +39,7 @@ def main():
     info = json.loads(meta["meta"])
     act = {"relu": lambda x: np.maximum(x, 0.0), "tanh": np.tanh}[info.get("activation", "relu")]
     assert info.get("mean_output", "tanh") == "linear", "export takes linear-mean experts"
-    layers = sorted({int(k[1:].split(".")[0]) for k in tensors if k.startswith("l")})
+    layers = sorted({int(k[1:].split(".")[0]) for k in tensors if k.startswith("l") and k[1].isdigit()})
     rng = np.random.default_rng(0)
     obs = rng.uniform(0.0, 1.0, size=(200, info["obs_dim"])).astype(np.float32)
     obs[:20] *= 3.0  # some means beyond the bounds: the clip is exercised
