@@ -100,9 +100,13 @@ def read_safetensors(path):
 # ---------------------------------------------------------------- networks
 
 class Mlp:
-    """y = tanh(... relu(x W0^T + b0) ...), PyTorch layout, layer count read from the tensors."""
+    """y = out(... act(x W0^T + b0) ...), PyTorch layout, layer count read from the tensors; `act`
+    relu or tanh, `out` tanh or linear (an expert file's meta.activation / meta.mean_output)."""
 
-    def __init__(self, tensors, prefix, path):
+    def __init__(self, tensors, prefix, path, activation="relu", output="tanh"):
+        if activation not in ("relu", "tanh") or output not in ("tanh", "linear"):
+            raise Refused(f"{path}: activation {activation!r} / mean output {output!r}: expected relu|tanh / tanh|linear")
+        self.activation, self.output = activation, output
         self.layers = []
         i = 0
         while f"{prefix}l{i}.weight" in tensors:
@@ -126,7 +130,10 @@ class Mlp:
         h = x
         for j, (w, b) in enumerate(self.layers):
             h = h @ w.T + b
-            h = np.maximum(h, 0.0) if j + 1 < len(self.layers) else np.tanh(h)
+            if j + 1 < len(self.layers):
+                h = np.maximum(h, 0.0) if self.activation == "relu" else np.tanh(h)
+            elif self.output == "tanh":
+                h = np.tanh(h)
         return h
 
     def describe(self):
@@ -157,8 +164,8 @@ class Actor:
         a = np.mean([n(x) for n in self.nets], axis=0) if len(self.nets) > 1 else self.nets[0](x)
         if self.sample:
             a = a + np.exp(self.log_std) * self.rng.standard_normal(a.shape).astype(np.float32)
-            a = np.clip(a, -1.0, 1.0)
-        return a
+        # A linear mean is clipped as the native expert clips it (a tanh one is inside already).
+        return np.clip(a, -1.0, 1.0)
 
     def describe(self):
         s = self.nets[0].describe()
@@ -208,7 +215,8 @@ def load_expert(path, sample, seed):
     if meta.get("obs_norm") not in ("true", "false"):
         raise Refused(f"{path}: obs_norm {meta.get('obs_norm')!r}, expected 'true' or 'false'")
     norm = meta["obs_norm"] == "true"
-    net = Mlp(tensors, "", path)
+    info = json.loads(meta.get("meta", "{}"))
+    net = Mlp(tensors, "", path, activation=info.get("activation", "relu"), output=info.get("mean_output", "tanh"))
     if "log_std" not in tensors or tensors["log_std"].shape != (2,):
         raise Refused(f"{path}: needs a log_std tensor of shape [2]")
     names = set(net.names) | {"log_std"}
