@@ -215,7 +215,7 @@ fn diagnose() {
             let nav = env.navigation().unwrap();
             println!(
                 "out of road: on_lane {} current lane {:?}",
-                nav.on_lane, scen.table.lanes[nav.current_lane].index
+                nav.on_lane, scen.table.entry(nav.current_lane).index
             );
             let ego = env.ego_box();
             for seg in &scen.table.lines {

@@ -29,10 +29,14 @@
 //!   by placing the ego beside and before cones and triangles: contacts up to 0.06-0.09 m at
 //!   oblique approaches, and as little as what the turned box overhangs the circle when the
 //!   object is turned nearly like the car (6 mm for a cone turned 182 degrees from the car,
-//!   0.014 m for a triangle turned 88 degrees from it, touching only when aligned). GJK stops with
-//!   a distance up to about 0.02 m above the exact one, so contacts near the distance threshold
-//!   depend on its iterations, and the chassis' pitch and roll (not modelled) tilt a tall cone's
-//!   box in the chassis frame by a few millimetres; we use the exact planar distance.
+//!   0.014 m for a triangle turned 88 degrees from it, touching only when aligned). GJK can leave
+//!   its loop with a distance well above the exact one (4 cm measured), so contacts near the
+//!   distance threshold depend on its iterations: [`super::gjk`] runs Bullet's own, on the planar
+//!   pose (the chassis box at its resting height, [`CHASSIS_REST_Z`]). What stays out of reach is
+//!   the chassis' pitch and roll (not modelled, 0.2 to 2 degrees in turns and braking, 5 to 11
+//!   with two wheels on a sidewalk or against a car): they tilt the box in the chassis frame by
+//!   1 to 2 cm at the object's height, which decides the chassis-frame AABB test and GJK for
+//!   objects within that of the threshold.
 //! - **Ray tests** (lane localisation casts a ray down at the ego's position) report a hit once
 //!   the ray passes within 0.01 m of a convex shape (`btSubsimplexConvexCast` stops at a squared
 //!   distance of 1e-4): a lane surface is seen [`LANE_SURFACE_REACH`] beyond its polygon.
@@ -165,7 +169,10 @@ pub fn rounded_box_disc_distance(b: &OrientedBox, margin: f64, c: Vec2, radius: 
 /// - in the chassis' frame (`btCompoundCollisionAlgorithm` querying the compound's AABB tree): the
 ///   box against the AABB of the cylinder's core box turned by the relative heading, plus margin;
 /// - in the world frame (`ProcessChildShape`): the box's AABB against the cylinder's;
-/// - GJK: the distance below [`cylinder_contact_distance`].
+/// - GJK ([`super::gjk`], Bullet's own iteration from the world axis `(0, 1, 0)`): a contact when
+///   the distance it reports is below [`cylinder_contact_distance`]; that distance can be well
+///   above the exact one when GJK leaves its loop early, so near the threshold the exact
+///   distance is not the answer.
 ///
 /// The first test is what makes a car beside a cone see it only a few millimetres away when the
 /// two are turned alike (the core box's AABB then hugs the circle) and up to 0.07 m away at
@@ -191,9 +198,36 @@ pub fn chassis_touches_cylinder(
     ) {
         return false;
     }
-    rounded_box_disc_distance(chassis, COLLISION_MARGIN, c, cyl.radius)
-        < cylinder_contact_distance(cyl, chassis_disc)
+    // Well apart (beyond the maximum distance even for the exact distance): no contact.
+    if rounded_box_disc_distance(chassis, COLLISION_MARGIN, c, cyl.radius) >= cylinder_contact_distance(cyl, chassis_disc) {
+        return false;
+    }
+    use super::gjk::{gjk_contact, Core, Placed, V3};
+    let hw = 0.5 * chassis.width;
+    let h = super::geometry::VehicleClass::Default.height();
+    let box_margin = safe_margin(hw.min(hl).min(h / 2.0));
+    // MetaDrive's chassis box: local x to the right, y forward, lifted by half its height above
+    // the body origin, which rests at CHASSIS_REST_Z.
+    let a = Placed {
+        core: Core::Box { half: V3::new(hw - box_margin, hl - box_margin, h / 2.0 - box_margin) },
+        margin: box_margin,
+        yaw: chassis.heading - std::f64::consts::FRAC_PI_2,
+        origin: V3::new(chassis.center.x, chassis.center.y, CHASSIS_REST_Z + h / 2.0),
+    };
+    let m = cyl.margin();
+    let b = Placed {
+        core: Core::CylinderZ { radius: cyl.radius - m, half_height: cyl.height / 2.0 - m },
+        margin: m,
+        yaw: heading,
+        origin: V3::new(c.x, c.y, cyl.height / 2.0),
+    };
+    gjk_contact(&a, &b, cylinder_contact_distance(cyl, chassis_disc))
 }
+
+/// Height of the ego's body origin (the bottom of its chassis box) above the ground when the car
+/// rests on its suspension (m). Measured in the real simulator: 0.5372 standing, 0.530 to 0.537
+/// driving.
+pub const CHASSIS_REST_Z: f64 = 0.537;
 
 /// Gravity of the physics world (m/s^2).
 pub const GRAVITY: f64 = 9.81;
@@ -216,6 +250,30 @@ pub fn spawned_chassis_bottom(height: f64, physics_steps: usize) -> f64 {
 /// above them: upstream's XL vehicles (2.8 m) cannot be seen at reset nor after one step.
 pub fn lidar_reaches_spawned_vehicle(height: f64, physics_steps: usize) -> bool {
     spawned_chassis_bottom(height, physics_steps) - RAY_HIT_TOLERANCE <= super::lidar::RAY_HEIGHT
+}
+
+/// Height of a warning triangle (`TrafficWarning.HEIGHT`, m): its cylinder stands on the ground,
+/// centred at half its height, so its top is exactly at the lidar rays' height.
+pub const WARNING_HEIGHT: f64 = 1.2;
+/// `gContactBreakingThreshold` (m), by which `btCollisionWorld::updateAabbs` grows every
+/// broad-phase bounding box when a simulation step updates it.
+pub const CONTACT_BREAKING_THRESHOLD: f64 = 0.02;
+
+/// Whether the lidar's rays can hit a warning triangle `physics_steps` physics steps after the
+/// scenario was spawned. A ray first meets the broad phase: `btRayAabb2` against the object's
+/// bounding box, the ray horizontal at 1.2 m. Before the first physics step that box is the one
+/// computed when the body was placed, the cylinder's exact extent, whose top is
+/// [`WARNING_HEIGHT`] = 1.2 m, the rays' height, to the last bit (0.6f + 0.6f = 1.2f); the slab
+/// test of a ray lying in the box's top plane gives an exit distance of 0 (`(max_z - z) *
+/// BT_LARGE_FLOAT`) and rejects it. After a step the box has grown by
+/// [`CONTACT_BREAKING_THRESHOLD`], the ray passes the broad phase, and the ray-cylinder test
+/// reports the hit (the ray lies on the top face, within its 1 cm hit tolerance). So the reset
+/// observation never sees a warning triangle and every later one does. Measured in the real
+/// simulator: rays cast at 1.2 m through 50 triangles on 90 maps (1000-1059, 1100-1129) miss every one at
+/// reset and hit every one after one step; rays at 1.19 m hit them at reset too. Cones and
+/// barriers (2 m tall) and vehicles span the rays with room to spare.
+pub fn lidar_reaches_warning_triangle(physics_steps: usize) -> bool {
+    physics_steps > 0
 }
 
 /// Whether a line segment's collision body is built (`TerrainProperty.point_in_map` on its

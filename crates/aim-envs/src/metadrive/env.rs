@@ -451,8 +451,11 @@ impl MetaDrive {
         // Every vehicle is spawned at reset (traffic in Trigger mode, broken-down cars); in the
         // first physics steps a tall one is still above the rays (`bullet`).
         let physics_steps = self.steps * super::vehicle::SUBSTEPS;
+        // Before the first physics step a warning triangle's broad-phase box ends exactly at the
+        // rays' height, which rejects them (`bullet::lidar_reaches_warning_triangle`).
         let in_ray_plane = |o: &Obstacle| match o.kind {
             ObstacleKind::Vehicle(class) => super::bullet::lidar_reaches_spawned_vehicle(class.height(), physics_steps),
+            ObstacleKind::TrafficWarning => super::bullet::lidar_reaches_warning_triangle(physics_steps),
             _ => true,
         };
         self.lidar.scan_detect_where(Vec2::from(st.position), st.heading, &self.obstacles, Some(EGO_ID), &mut self.scan, &mut self.detections, in_ray_plane);
@@ -497,7 +500,7 @@ impl MetaDrive {
         out[6] = clip01((self.last_action[1] + 1.0) / 2.0);
         let cos_beta = (hd[0] * self.last_heading_dir[0] + hd[1] * self.last_heading_dir[1]).clamp(0.0, 1.0);
         out[7] = clip01(cos_beta.acos() / 0.1);
-        let (_, lat) = t.lanes[nav.current_lane].lane.local_coordinates(p);
+        let (_, lat) = t.entry(nav.current_lane).lane.local_coordinates(p);
         out[8] = clip01((lat * 2.0 / MAX_LANE_WIDTH + 1.0) / 2.0);
         out[9..14].copy_from_slice(&nav.checkpoint_info(t, false, p, st.heading));
         out[14..19].copy_from_slice(&nav.checkpoint_info(t, true, p, st.heading));
@@ -758,7 +761,7 @@ impl MetaDrive {
         {
             let nav = self.nav.as_ref().expect("navigation after reset");
             let st = self.ego.state();
-            let view = EgoView { position: st.position, heading: st.heading, velocity: st.velocity, lane: Some(&scen.table.lanes[nav.current_lane].index) };
+            let view = EgoView { position: st.position, heading: st.heading, velocity: st.velocity, lane: Some(&scen.table.entry(nav.current_lane).index) };
             self.traffic.step(&view);
         }
         // 3. contacts.
@@ -788,7 +791,7 @@ impl MetaDrive {
         let arrive_dest = self.arrived(&scen, nav);
         // 5. reward and cost.
         let t = &scen.table;
-        let lane = if nav.on_current_road(t, nav.current_lane) { &t.lanes[nav.current_lane].lane } else { nav.ref_lane(t) };
+        let lane = if nav.on_current_road(t, nav.current_lane) { &t.entry(nav.current_lane).lane } else { nav.ref_lane(t) };
         let (long_last, _) = lane.local_coordinates(self.last_position);
         let (long_now, _) = lane.local_coordinates(st.position);
         let mut reward = DRIVING_REWARD * (long_now - long_last) + SPEED_REWARD * st.speed_kmh() / self.ego.params().max_speed_kmh;

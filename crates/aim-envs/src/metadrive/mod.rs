@@ -12,7 +12,8 @@
 //! - [`geometry`] and [`lidar`]: footprints, overlaps, and the 240-ray lidar.
 //! - [`bullet`]: what MetaDrive's Bullet contact and ray tests see (the collision body one physics
 //!   step ahead of the reported pose, margins, contact thresholds), for out_of_road, crash_object
-//!   and lane localisation.
+//!   and lane localisation; [`gjk`]: Bullet 2.84's GJK query, which decides contacts with cones and
+//!   warning triangles near the threshold.
 //! - [`traffic`] and [`accidents`]: IDM traffic in Trigger mode, accident scenes.
 //! - [`navigation`]: localisation, checkpoints, route completion.
 //! - [`observation`]: the 259- and 275-float observation layouts (`LidarStateObservation`).
@@ -25,6 +26,7 @@ pub mod bullet;
 pub mod env;
 mod fixture_json;
 pub mod geometry;
+pub mod gjk;
 pub mod lane;
 pub mod lidar;
 pub mod map;

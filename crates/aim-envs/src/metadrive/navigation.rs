@@ -218,13 +218,27 @@ impl LaneTable {
         (index.id < range.len()).then(|| range.start + index.id)
     }
 
+    /// The lane of a localisation index: `lanes[i]`, or for `i >= lanes.len()` the decoration
+    /// lane `decorations[i - lanes.len()]` (see [`LaneTable::localize`]).
+    pub fn entry(&self, i: usize) -> &LaneEntry {
+        match self.lanes.get(i) {
+            Some(e) => e,
+            None => &self.decorations[i - self.lanes.len()],
+        }
+    }
+
     /// MetaDrive's `ray_localization`: the lanes whose surface holds `p`, nearest (L1 lane
     /// distance) first, keeping only lanes heading the same way as `heading_dir` when
-    /// `heading_filter`; and whether `p` is on any lane surface at all.
+    /// `heading_filter`; and whether `p` is on any lane surface at all. The decoration lanes'
+    /// bodies answer the ray like any lane's: they are in the list too, with the indices
+    /// `lanes.len() + k` ([`LaneTable::entry`]), and `_get_current_lane` picks one as the
+    /// current lane when it is the nearest lane hit and no lane of the current or next route
+    /// road is (the ego's centre off the main road, on the ramp's taper: with
+    /// `out_of_route_done` such an episode goes on).
     pub fn localize(&self, p: [f64; 2], heading_dir: [f64; 2], heading_filter: bool, out: &mut Vec<(f64, usize)>) -> bool {
         out.clear();
         let mut on_lane = false;
-        for (i, e) in self.lanes.iter().enumerate() {
+        for (i, e) in self.lanes.iter().chain(self.decorations.iter()).enumerate() {
             if !e.surface_contains(p) {
                 continue;
             }
@@ -237,11 +251,7 @@ impl LaneTable {
             out.push((e.lane.distance(p), i));
         }
         out.sort_by(|a, b| a.0.total_cmp(&b.0));
-        // A decoration lane's body answers the ray too (`on_lane`). Upstream could also pick it
-        // as the current lane, when it is the nearest lane hit and no lane of the current or next
-        // route road is: we keep the previous lane then (only off the route's lanes, where a
-        // continuous line has been crossed anyway).
-        on_lane || self.decorations.iter().any(|e| e.surface_contains(p))
+        on_lane
     }
 
     /// Whether `footprint` touches a continuous, side or guard-rail line (MetaDrive's contact
@@ -252,13 +262,25 @@ impl LaneTable {
         self.lines.iter().any(|seg| (seg.center - c).norm_sq() <= reach * reach && seg.overlaps_box(footprint))
     }
 
-    /// `crash_sidewalk`: whether `footprint` (the ego's length by width at its reported pose,
-    /// `rect_region_detection`'s box swept down through the sidewalk bodies) overlaps a
-    /// sidewalk.
+    /// `crash_sidewalk`: whether `footprint` (the ego's length by width at its reported pose)
+    /// touches a sidewalk, as `rect_region_detection` finds it: a box of that footprint swept
+    /// down through the sidewalk bodies (`convexSweepTest`). Against the sidewalks' triangle
+    /// meshes (no margin) Bullet 2.84 casts with `btContinuousConvexCollision`, which sees the
+    /// box with its collision margin (0.04 m) rounding its vertical edges and reports a hit
+    /// once the distance drops to [`SWEEP_HIT_DISTANCE`] ([`Sidewalk::touches_rounded_box`]):
+    /// a corner reaching a few millimetres into a sidewalk is no hit. Measured in the real
+    /// simulator, upstream's own polygons at recorded poses: footprints whose rounded box stays
+    /// 6.4 and 9.4 mm off a sidewalk (the plain box 1.4 and 4.5 mm inside it) report none, one
+    /// 0.6 mm off (8.2 mm inside) reports a hit.
     pub fn touches_sidewalk(&self, footprint: &OrientedBox) -> bool {
-        self.sidewalks.iter().any(|w| w.overlaps_box(footprint))
+        let m = super::bullet::safe_margin(0.5 * footprint.width.min(footprint.length));
+        self.sidewalks.iter().any(|w| w.touches_rounded_box(footprint, m, SWEEP_HIT_DISTANCE))
     }
 }
+
+/// `btContinuousConvexCollision`'s hit distance (`radius = 0.001`, m): a cast stops and reports a
+/// hit once the shapes are this close.
+pub const SWEEP_HIT_DISTANCE: f64 = 0.001;
 
 /// Spacing of a sidewalk polygon's points along its lane (`SIDEWALK_LENGTH`, m).
 pub const SIDEWALK_STEP: f64 = 3.0;
@@ -306,6 +328,26 @@ impl Sidewalk {
         Some(Sidewalk { polygon, bounds })
     }
 
+    /// Whether the box with its corners rounded by `margin` (Bullet's box: the box shrunk by the
+    /// margin, grown back by a disc of that radius) comes within `tol` of the polygon.
+    pub fn touches_rounded_box(&self, b: &OrientedBox, margin: f64, tol: f64) -> bool {
+        let grown = OrientedBox::new(b.center, b.heading, b.length + 2.0 * tol, b.width + 2.0 * tol);
+        if !self.overlaps_box(&grown) {
+            return false;
+        }
+        let inner = OrientedBox::new(b.center, b.heading, b.length - 2.0 * margin, b.width - 2.0 * margin);
+        if self.overlaps_box(&inner) {
+            return true;
+        }
+        // Neither holds the other: within margin + tol of the inner box's edges.
+        let c = inner.corners();
+        let n = self.polygon.len();
+        (0..n).any(|i| {
+            let (p, q) = (self.polygon[i], self.polygon[(i + 1) % n]);
+            (0..4).any(|k| segment_distance(p, q, c[k], c[(k + 1) % 4]) <= margin + tol)
+        })
+    }
+
     /// Whether the box and the polygon overlap (touching counts).
     pub fn overlaps_box(&self, b: &OrientedBox) -> bool {
         let r = b.bounding_radius();
@@ -348,6 +390,19 @@ fn segments_intersect(a: Vec2, b: Vec2, c: Vec2, d: Vec2) -> bool {
     }
     let on = |p: Vec2, q: Vec2, r: Vec2, cr: f64| cr == 0.0 && r.x >= p.x.min(q.x) && r.x <= p.x.max(q.x) && r.y >= p.y.min(q.y) && r.y <= p.y.max(q.y);
     on(a, b, c, d1) || on(a, b, d, d2) || on(c, d, a, d3) || on(c, d, b, d4)
+}
+
+/// Distance between segments `ab` and `cd`.
+fn segment_distance(a: Vec2, b: Vec2, c: Vec2, d: Vec2) -> f64 {
+    if segments_intersect(a, b, c, d) {
+        return 0.0;
+    }
+    let point_segment = |p: Vec2, a: Vec2, b: Vec2| {
+        let e = b - a;
+        let t = ((p - a).dot(e) / e.norm_sq().max(1e-300)).clamp(0.0, 1.0);
+        (p - (a + e * t)).norm()
+    };
+    point_segment(a, c, d).min(point_segment(b, c, d)).min(point_segment(c, a, b)).min(point_segment(d, a, b))
 }
 
 /// Crossing-number test of `p` in `poly`.
@@ -507,7 +562,8 @@ pub struct Navigation {
     route_roads: Vec<usize>,
     /// `_target_checkpoints_index`: the current and next route road (equal on the last road).
     target: [usize; 2],
-    /// Lane the ego is localised on (index into the table).
+    /// Lane the ego is localised on ([`LaneTable::entry`] index: a decoration lane, the ramps'
+    /// taper, is `lanes.len() + k`).
     pub current_lane: usize,
     /// Whether the ego's centre is on some lane surface.
     pub on_lane: bool,
@@ -590,7 +646,7 @@ impl Navigation {
             self.current_lane = l;
         }
         // _update_target_checkpoints.
-        let entry = &table.lanes[self.current_lane];
+        let entry = table.entry(self.current_lane);
         let (long, _) = entry.lane.local_coordinates(p);
         let mut new_target = None;
         if self.target[0] != self.target[1] && long < CKPT_UPDATE_RANGE {
@@ -620,7 +676,7 @@ impl Navigation {
 
     /// Width of the lane the ego is on (`get_current_lane_width`).
     pub fn lane_width(&self, table: &LaneTable) -> f64 {
-        table.lanes[self.current_lane].lane.width
+        table.entry(self.current_lane).lane.width
     }
 
     /// Reference lane 0 of the current road.
