@@ -192,15 +192,19 @@ fn matvec_rows<S: V16, const R: usize>(w: &[f32], b: &[f32], x: &[f32], y: &mut 
     }
 }
 
-/// `y[j] = b[j] + dot(w[j, :], x)` for a row-major `w` `[y.len(), x.len()]`, eight rows at a
-/// time (eight independent accumulators, each load of `x` feeding eight products).
+/// `y[j] = b[j] + dot(w[j, :], x)` for a row-major `w` `[y.len(), x.len()]`, six rows at a
+/// time (six independent accumulators, each load of `x` feeding six products). Six, not eight:
+/// eight rows of two AVX2 registers each are 16 accumulators plus `x`, one more than the 16
+/// registers, and the spills made batch-1 acting slower and its speed hostage to the compiler's
+/// choices (11.5 against 11.0 us here for the 259-256-256-2 MLP). Each row's sum is the same
+/// either way.
 #[inline(always)]
 fn matvec_g<S: V16>(w: &[f32], b: &[f32], x: &[f32], y: &mut [f32]) {
     let n_out = y.len();
     let mut j = 0;
-    while j + 8 <= n_out {
-        matvec_rows::<S, 8>(w, b, x, y, j);
-        j += 8;
+    while j + 6 <= n_out {
+        matvec_rows::<S, 6>(w, b, x, y, j);
+        j += 6;
     }
     while j < n_out {
         matvec_rows::<S, 1>(w, b, x, y, j);
