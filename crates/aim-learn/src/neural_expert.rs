@@ -358,6 +358,8 @@ pub enum MakeExpertError {
     File(#[from] ExpertFileError),
     #[error(transparent)]
     Expert(#[from] ExpertError),
+    #[error(transparent)]
+    Sb3(#[from] crate::sb3::Sb3Error),
 }
 
 /// Whether `name` names a file rather than a built-in expert.
@@ -369,6 +371,9 @@ pub fn is_path(name: &str) -> bool {
 /// The expert `name` for `env` (see the module documentation): a file, a shipped neural expert,
 /// or a built-in one. `seed` seeds the experts that sample.
 pub fn make_expert(env: &dyn Env, name: &str, seed: u64) -> Result<Box<dyn Expert>, MakeExpertError> {
+    if crate::sb3::parse_name(name).is_some() {
+        return Ok(Box::new(crate::sb3::Sb3Expert::new(env, name, seed)?));
+    }
     let sample_rng = || Some(SplitMix64::new(seed ^ 0x5A3_91E));
     if is_path(name) {
         let (path, sampled) = match name.strip_prefix("sampled:") {
@@ -396,10 +401,26 @@ pub fn make_expert(env: &dyn Env, name: &str, seed: u64) -> Result<Box<dyn Exper
         ExpertError::Unknown { name, env, known } => {
             let mut k = vec![known];
             k.extend(shipped_names(&env));
-            ExpertError::Unknown { name, env, known: format!("{}, or the path of an expert file (`aim expert train`)", k.join(", ")) }.into()
+            ExpertError::Unknown { name, env, known: format!("{}, the path of an expert file (`aim expert train`), or a stable-baselines3 zip (`sb3:FILE.zip`, `sb3-sampled:FILE.zip`)", k.join(", ")) }.into()
         }
         e => e.into(),
     })
+}
+
+/// The neural policy `name` names for `env`: an expert file's path (`sampled:` allowed) or a
+/// shipped expert's name (`-sampled` allowed); `Ok(None)` for a built-in or SB3 expert.
+pub fn load_policy(env: &str, name: &str) -> Result<Option<NeuralPolicy>, ExpertFileError> {
+    if crate::sb3::parse_name(name).is_some() {
+        return Ok(None);
+    }
+    if is_path(name) {
+        return NeuralPolicy::load(Path::new(name.strip_prefix("sampled:").unwrap_or(name))).map(Some);
+    }
+    let base = name.strip_suffix("-sampled").unwrap_or(name);
+    match SHIPPED.iter().find(|(id, n, _)| *id == env && *n == base) {
+        Some((_, _, bytes)) => NeuralPolicy::from_bytes(bytes, &PathBuf::from(format!("<shipped expert `{base}` of {env}>"))).map(Some),
+        None => Ok(None),
+    }
 }
 
 /// The MiniGrid action set a neural expert named `name` acts in (None for a built-in expert or
@@ -408,13 +429,13 @@ pub fn action_set(env: &str, name: &str) -> Option<ActionSet> {
     if aim_envs::spec(env).ok()?.is_metadrive() {
         return None;
     }
-    let policy = if is_path(name) {
-        NeuralPolicy::load(Path::new(name.strip_prefix("sampled:").unwrap_or(name))).ok()?
-    } else {
-        let base = name.strip_suffix("-sampled").unwrap_or(name);
-        let (_, _, bytes) = SHIPPED.iter().find(|(id, n, _)| *id == env && *n == base)?;
-        NeuralPolicy::from_bytes(bytes, Path::new(base)).ok()?
-    };
+    if let Some((path, _)) = crate::sb3::parse_name(name) {
+        return match crate::sb3::Sb3Policy::load(Path::new(path)).ok()?.n_actions? {
+            4 => Some(ActionSet::Paper),
+            _ => Some(ActionSet::Full),
+        };
+    }
+    let policy = load_policy(env, name).ok()??;
     policy.meta.n_actions.map(|_| policy.meta.actions)
 }
 
