@@ -542,17 +542,24 @@ impl MetaDrive {
     /// `crash_object`: whether `contactTest` on the chassis names a static object: a barrier it
     /// overlaps (box against box), a cone or warning triangle within Bullet's contact distance
     /// ([`super::bullet::chassis_touches_cylinder`]).
-    fn touches_static_object(&self, scen: &Scenario) -> bool {
+    fn touches_static_object(&self, _scen: &Scenario) -> bool {
+        self.static_object_contact(&self.ego_collision_box())
+    }
+
+    /// Whether the ego's collision body placed as `body` (a footprint of its size) touches a
+    /// static object of the scenario, by the test `crash_object` uses; `false` before the first
+    /// reset. Lets tests ask how far a contact is from flipping.
+    pub fn static_object_contact(&self, body: &OrientedBox) -> bool {
         use super::accidents::StaticKind;
         use super::bullet::{chassis_angular_motion_disc, chassis_touches_cylinder, CONE, WARNING};
         use super::geometry::Shape;
-        let body = self.ego_collision_box();
+        let Some(scen) = self.scen.as_deref() else { return false };
         let p = self.ego.params();
         let disc = chassis_angular_motion_disc(p.length, p.width, VehicleClass::Default.height());
         scen.accidents.objects.iter().any(|o| match o.kind {
-            StaticKind::Cone => chassis_touches_cylinder(&body, disc, &CONE, Vec2::from(o.position), o.heading),
-            StaticKind::Warning => chassis_touches_cylinder(&body, disc, &WARNING, Vec2::from(o.position), o.heading),
-            StaticKind::Barrier => Shape::Box(body).overlaps(&o.shape),
+            StaticKind::Cone => chassis_touches_cylinder(body, disc, &CONE, Vec2::from(o.position), o.heading),
+            StaticKind::Warning => chassis_touches_cylinder(body, disc, &WARNING, Vec2::from(o.position), o.heading),
+            StaticKind::Barrier => Shape::Box(*body).overlaps(&o.shape),
         })
     }
 
