@@ -344,19 +344,14 @@ mod tests {
             c,
             1.5408
         ));
-        assert!(chassis_touches_cylinder(
-            &at(0.085, 30.0),
-            disc,
-            &warning,
-            c,
-            1.5408
-        ));
-        assert!(!chassis_touches_cylinder(
-            &at(0.1, 30.0),
-            disc,
-            &warning,
-            c,
-            1.5408
-        ));
+        // At 30 degrees GJK decides (Bullet 2.84's contactTestPair, Panda3D 1.10.13, at these
+        // poses with the chassis at its resting height: contacts at gaps 0.01 to 0.08, reported
+        // 0.0864 at 0.08, none from 0.085, below the exact distance's 0.0985).
+        for gap in [0.01, 0.014, 0.015, 0.03, 0.05, 0.06, 0.07, 0.08] {
+            assert!(chassis_touches_cylinder(&at(gap, 30.0), disc, &warning, c, 1.5408), "{gap}");
+        }
+        for gap in [0.085, 0.09, 0.1] {
+            assert!(!chassis_touches_cylinder(&at(gap, 30.0), disc, &warning, c, 1.5408), "{gap}");
+        }
     }
 }

@@ -10,7 +10,11 @@
 //! decides whether a contact point is added. So near the threshold a contact depends on the path
 //! GJK takes: measured on recordings, a warning triangle 5.6 cm from the chassis and a cone
 //! 7.3 cm from it (thresholds 9.85 and 8.08 cm) report no contact in the real simulator, and this
-//! port (and Bullet itself, placed at the same poses) agrees.
+//! port (and Bullet itself, placed at the same poses) agrees. Checked against Bullet 2.84
+//! (Panda3D 1.10.13's `contactTestPair`, the chassis at its resting height, untilted) on 4,000
+//! random placements of the chassis 0 to 12 cm from a cone or a warning triangle: this port and
+//! the chassis-frame and world AABB tests agree on all 4,000 (1,975 contacts); the exact
+//! distance against the threshold disagreed on 410.
 
 /// A 3-vector.
 #[derive(Clone, Copy, Debug, PartialEq)]
