@@ -13,7 +13,7 @@ use rayon::prelude::*;
 use std::sync::Mutex;
 
 /// The option names `make` takes (`aim_envs::MakeOptions`' fields).
-const OPTIONS: &[&str] = &["actions", "frame_stack", "split", "scenarios", "with_others", "scenario_seeds", "traffic_density", "ramp_fix", "out_of_route_done", "horizon"];
+const OPTIONS: &[&str] = &["actions", "frame_stack", "split", "scenarios", "with_others", "scenario_seeds", "traffic_density", "ramp_fix", "out_of_route_done", "sidewalk_done", "horizon"];
 
 /// `MakeOptions` from a JSON object of some of its fields (the rest at their defaults).
 fn options(json: Option<&str>) -> PyResult<aim_envs::MakeOptions> {

@@ -176,6 +176,10 @@ pub struct MakeOptions {
     /// upstream's `_is_out_of_road` does. The AIM authors' expert-training env sets it.
     #[serde(default)]
     pub out_of_route_done: bool,
+    /// MetaDrive, with `out_of_route_done`: the sidewalk ends an episode too (the AIM authors'
+    /// `HumanInTheLoopEnv`: off every lane, on the sidewalk or off the route).
+    #[serde(default)]
+    pub sidewalk_done: bool,
     /// MetaDrive: steps before truncation instead of the default (1500; the toy scenario 1000).
     #[serde(default)]
     pub horizon: Option<usize>,
@@ -183,7 +187,7 @@ pub struct MakeOptions {
 
 impl Default for MakeOptions {
     fn default() -> Self {
-        Self { actions: ActionSet::Full, frame_stack: 1, split: None, scenarios: None, with_others: false, scenario_seeds: None, traffic_density: None, ramp_fix: false, out_of_route_done: false, horizon: None }
+        Self { actions: ActionSet::Full, frame_stack: 1, split: None, scenarios: None, with_others: false, scenario_seeds: None, traffic_density: None, ramp_fix: false, out_of_route_done: false, sidewalk_done: false, horizon: None }
     }
 }
 
@@ -202,8 +206,8 @@ pub fn make_with(id: &str, options: &MakeOptions) -> Result<Box<dyn Env>, EnvErr
             if options.split.is_some() || options.scenarios.is_some() || options.with_others || options.scenario_seeds.is_some() || options.traffic_density.is_some() || options.ramp_fix {
                 return Err(bad("scenario splits, scenario files and seeds, traffic, the ramp fix and the 275-float observation are MetaDrive options".into()));
             }
-            if options.out_of_route_done || options.horizon.is_some() {
-                return Err(bad("out_of_route_done and horizon are MetaDrive options (a MiniGrid layout has its own step limit)".into()));
+            if options.out_of_route_done || options.sidewalk_done || options.horizon.is_some() {
+                return Err(bad("out_of_route_done, sidewalk_done and horizon are MetaDrive options (a MiniGrid layout has its own step limit)".into()));
             }
             let mut env: Box<dyn Env> = Box::new(MiniGrid::new(id, config)?);
             if options.actions == ActionSet::Paper {
@@ -272,6 +276,10 @@ pub fn make_metadrive(id: &str, options: &MakeOptions) -> Result<MetaDrive, EnvE
         cfg.horizon = h;
     }
     cfg.out_of_route_done = options.out_of_route_done;
+    if options.sidewalk_done && !options.out_of_route_done {
+        return Err(bad("sidewalk_done refines out_of_route_done (without it the sidewalk ends an episode already): set out_of_route_done too".into()));
+    }
+    cfg.sidewalk_done = options.sidewalk_done;
     MetaDrive::new(id, cfg)
 }
 

@@ -124,3 +124,30 @@ fn a_step_on_the_sidewalk_is_rewarded_zero_when_it_does_not_end_the_episode() {
     assert!(!e.crash_sidewalk());
     assert!(st.reward > 0.5, "{}", st.reward);
 }
+
+/// `sidewalk_done` (with `out_of_route_done`): the AIM authors' `HumanInTheLoopEnv` overrides
+/// `_is_out_of_road` as `not on_lane or crash_sidewalk or out_of_route`, so the sidewalk ends
+/// their expert's training episodes where upstream's route test alone lets them go on.
+#[test]
+fn sidewalk_done_ends_an_episode_on_the_sidewalk_as_the_authors_env() {
+    let opts = MakeOptions { split: Some(Split::Test), out_of_route_done: true, sidewalk_done: true, ..MakeOptions::default() };
+    let mut e = make_metadrive("MetaDrive-Safe-v0", &opts).unwrap();
+    e.reset(Some(1000));
+    e.step_to_pose([0.0, 1.0], at(8.0, 0.0, 0.0)).unwrap();
+    // The same pose as above: centre on lane 2, the right side on the sidewalk.
+    let st = e.step_to_pose([0.0, 1.0], at(9.0, -1.15, 0.0)).unwrap();
+    assert!(e.crash_sidewalk() && !e.out_of_route() && e.metrics().out_of_road);
+    assert!(st.terminated);
+    assert_eq!((st.reward, st.info.cost), (-5.0, 1.0));
+    // Over the yellow line but on the route: not the sidewalk, so the episode goes on as with
+    // the route test alone.
+    e.reset(Some(1000));
+    e.step_to_pose([0.0, 0.0], at(8.0, 0.0, 0.0)).unwrap();
+    let st = e.step_to_pose([0.0, 0.0], at(9.0, 8.2, 0.0)).unwrap();
+    assert!(!st.terminated && !e.metrics().out_of_road);
+    // Without the route test it means nothing (the sidewalk ends episodes already): refused.
+    let err = make_metadrive("MetaDrive-Safe-v0", &MakeOptions { sidewalk_done: true, ..MakeOptions::default() }).err().expect("refused").to_string();
+    assert!(err.contains("sidewalk_done") && err.contains("out_of_route_done"), "{err}");
+    let err = make_with("MiniGrid-FourRooms-v0", &MakeOptions { sidewalk_done: true, ..MakeOptions::default() }).err().expect("refused").to_string();
+    assert!(err.contains("MetaDrive option"), "{err}");
+}

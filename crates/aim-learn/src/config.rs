@@ -246,7 +246,7 @@ impl EnvConfig {
             scenario_seeds: t.scenario_seeds,
             traffic_density: t.traffic_density,
             ramp_fix: t.ramp_fix.unwrap_or(false),
-            out_of_route_done: t.out_of_route_done.unwrap_or(false), horizon: t.horizon,
+            out_of_route_done: t.out_of_route_done.unwrap_or(false), sidewalk_done: false, horizon: t.horizon,
         };
         let (train, eval) = (options(t.split), options(t.eval_split));
         Ok((spec, t, train, eval))

@@ -134,6 +134,10 @@ pub struct DriveConfig {
     /// `if out_of_route_done ... elif on_continuous_line_done`: with the route test on, the line
     /// and sidewalk tests are skipped). Off by default, as upstream's.
     pub out_of_route_done: bool,
+    /// With `out_of_route_done`, the sidewalk test too: out of road is off every lane, on the
+    /// sidewalk or off the route, as the AIM authors' `HumanInTheLoopEnv._is_out_of_road`
+    /// overrides upstream's (their expert-training env). Off by default.
+    pub sidewalk_done: bool,
     /// Map configuration.
     pub map: MapConfig,
     /// Observation layout.
@@ -158,6 +162,7 @@ impl DriveConfig {
             accident_prob: 0.8,
             horizon: 1500,
             out_of_route_done: false,
+            sidewalk_done: false,
             map: MapConfig::default(),
             obs: ObsLayout::Lidar259,
             source: ScenarioSource::Generated,
@@ -173,6 +178,7 @@ impl DriveConfig {
             accident_prob: 0.0,
             horizon: 1000,
             out_of_route_done: false,
+            sidewalk_done: false,
             map: MapConfig { layout: MapLayout::Sequence("CSC".into()), ..MapConfig::default() },
             obs: ObsLayout::Lidar259,
             source: ScenarioSource::Toy,
@@ -791,7 +797,7 @@ impl MetaDrive {
         self.crash_sidewalk = crash_sidewalk;
         let out_of_road = !nav.on_lane
             || if self.cfg.out_of_route_done {
-                self.out_of_route
+                self.out_of_route || (self.cfg.sidewalk_done && crash_sidewalk)
             } else {
                 crash_sidewalk || scen.table.touches_prohibited_line(&self.ego_collision_box())
             };
