@@ -11,7 +11,9 @@
 
 Options of `make` (keyword arguments) are those of the Rust `MakeOptions`: `actions`
 ("full" or "paper", MiniGrid), `frame_stack`, `split` ("train"/"test"), `scenarios`,
-`with_others`, `scenario_seeds`, `traffic_density`, `ramp_fix` (MetaDrive).
+`with_others`, `scenario_seeds`, `traffic_density`, `ramp_fix`, `out_of_route_done` (an episode
+ends when the car leaves its route, upstream's option), `sidewalk_done` (with it, the sidewalk
+ends one too, as in the AIM authors' training env), `horizon` (MetaDrive).
 """
 
 from __future__ import annotations

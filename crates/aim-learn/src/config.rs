@@ -102,7 +102,8 @@ pub struct TrainConfig {
     #[serde(default)]
     pub log_steps: bool,
     /// The simulated human (`bfs` on MiniGrid; `planner`, `ppo` or `ppo-sampled` on MetaDrive);
-    /// default: the environment's own ([`EnvSpec::default_expert`]).
+    /// default: [`crate::neural_expert::default_expert`] (MetaDrive-Safe-v0: `neural-ppo-sampled`;
+    /// elsewhere the environment's own).
     #[serde(default)]
     pub expert: Option<String>,
     /// The environment: its id and options.
@@ -267,7 +268,7 @@ impl TrainConfig {
         let spaces = Spaces::new(&probe.observation_space(), &probe.action_space())?;
         let mut c = self.clone();
         c.env = env_table;
-        let expert = c.expert.get_or_insert_with(|| spec.default_expert().to_string()).clone();
+        let expert = c.expert.get_or_insert_with(|| crate::neural_expert::default_expert(spec)).clone();
         // A built-in name, a shipped neural expert or an expert file that fits the environment.
         if !expert.starts_with(EXTERNAL_EXPERT) {
             if let Err(e) = crate::neural_expert::make_expert(&*probe, &expert, 0) {
@@ -473,7 +474,7 @@ mod tests {
         assert_eq!((r.expert.as_str(), r.max_total_steps), ("bfs", 10_000));
         let r = TrainConfig::new("MetaDrive-Safe-v0", MethodKind::Aim).resolve().unwrap();
         assert_eq!((r.train_env.split, r.eval_env.split, r.batch_size, r.grad_steps), (Some(Split::Train), Some(Split::Test), 1024, 1));
-        assert_eq!(r.expert, "planner");
+        assert_eq!(r.expert, "neural-ppo-sampled");
         let r = TrainConfig::new("MetaDrive-Toy-v0", MethodKind::Aim).resolve().unwrap();
         assert_eq!((r.train_env.split, r.eval_env.split), (None, None));
     }

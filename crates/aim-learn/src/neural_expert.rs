@@ -37,9 +37,21 @@ pub const FORMAT: &str = "aim-expert/1";
 /// The experts shipped with the crate: (environment id, short name, file bytes).
 pub const SHIPPED: &[(&str, &str, &[u8])] = &[
     ("MetaDrive-Safe-v0", "neural", include_bytes!("../assets/experts/metadrive-safe-dagger.safetensors")),
+    ("MetaDrive-Safe-v0", "neural-ppo", include_bytes!("../assets/experts/metadrive-safe-ppo-aim-recipe.safetensors")),
     ("MiniGrid-MultiRoom-N6-S6-v0", "neural", include_bytes!("../assets/experts/minigrid-n6s6-strong.safetensors")),
     ("MiniGrid-MultiRoom-N6-S6-v0", "neural-paper", include_bytes!("../assets/experts/minigrid-n6s6-paper.safetensors")),
 ];
+
+/// The simulated human of `aim train` (and the presets, sweeps, the Python learner) where none is
+/// named: on MetaDrive-Safe-v0 the PPO expert trained here by the AIM authors' recipe, sampled (the
+/// paper's setting: a neural policy on the agent's own observation, acting as its training env
+/// samples it); elsewhere the environment's own ([`aim_envs::EnvSpec::default_expert`]).
+pub fn default_expert(spec: &aim_envs::EnvSpec) -> String {
+    match spec.id {
+        "MetaDrive-Safe-v0" => "neural-ppo-sampled".to_string(),
+        _ => spec.default_expert().to_string(),
+    }
+}
 
 /// The shipped expert names `env` accepts (with their `-sampled` forms), for messages and the
 /// registry's list.
@@ -532,9 +544,20 @@ mod tests {
     }
 
     #[test]
+    fn the_recipe_expert_is_metadrives_default_simulated_human() {
+        let (_, _, bytes) = SHIPPED.iter().find(|(_, n, _)| *n == "neural-ppo").unwrap();
+        let p = NeuralPolicy::from_bytes(bytes, Path::new("neural-ppo")).unwrap();
+        assert_eq!((p.meta.activation, p.meta.mean_output, p.meta.hidden.as_slice()), (Activation::Tanh, PolicyOutput::Linear, &[64, 64][..]));
+        assert!(p.norm.is_none() && p.meta.steps >= 10_000_000 && p.meta.command.contains("--recipe aim-authors"));
+        assert_eq!(default_expert(&aim_envs::spec("MetaDrive-Safe-v0").unwrap()), "neural-ppo-sampled");
+        assert_eq!(default_expert(&aim_envs::spec("MetaDrive-Toy-v0").unwrap()), "planner");
+        assert_eq!(default_expert(&aim_envs::spec("MiniGrid-MultiRoom-N6-S6-v0").unwrap()), "bfs");
+    }
+
+    #[test]
     fn files_from_before_the_network_shape_keys_read_as_relu_and_tanh() {
-        // The shipped files predate `activation` and `mean_output`.
-        for (_, name, bytes) in SHIPPED {
+        // The shipped files but the recipe's PPO expert predate `activation` and `mean_output`.
+        for (_, name, bytes) in SHIPPED.iter().filter(|(_, n, _)| *n != "neural-ppo") {
             let (_, header) = safetensors::SafeTensors::read_metadata(bytes).unwrap();
             let meta = &header.metadata().as_ref().unwrap()["meta"];
             assert!(!meta.contains("activation") && !meta.contains("mean_output"), "{name}: {meta}");
