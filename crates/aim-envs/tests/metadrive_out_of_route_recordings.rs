@@ -38,6 +38,11 @@ use aim_envs::registry::{make_metadrive, MakeOptions};
 use aim_envs::{Env, Observation};
 use serde_json::Value;
 
+mod common {
+    pub mod reset_obs;
+}
+use common::reset_obs::compare_reset;
+
 const FIXTURE: &str = "out_of_route_traj_seed100-119_1050-1059_5000-5009.jsonl.gz";
 
 fn recordings() -> Vec<Value> {
@@ -151,8 +156,6 @@ fn through_frame(ours: (f32, f32), heading: f64, frame: &[f64]) -> Option<(f64, 
     Some(((fwd / 50.0 + 1.0) / 2.0, (left / 50.0 + 1.0) / 2.0))
 }
 
-const RESET_STATE_TOL: f64 = 1e-4;
-const RESET_LIDAR_TOL: f64 = 0.01;
 const REWARD_TOL: f64 = 1e-3;
 const ROUTE_COMPLETION_TOL: f64 = 1e-3;
 const STATE_TOL: f64 = 2e-3;
@@ -238,22 +241,7 @@ fn recorded_resets_match() {
         let mut e = env_for(&rec);
         let obs = vec(&e.reset(Some(seed)).0);
         let want = floats(&rec["reset_obs"]);
-        let (mut ws, mut wl, mut off) = (0.0f64, 0.0f64, 0);
-        for i in 0..259 {
-            let d = (obs[i] as f64 - want[i]).abs();
-            if i < 19 {
-                ws = ws.max(d);
-                if d > RESET_STATE_TOL {
-                    bad.push(format!("seed {seed} reset entry {i}: ours {} recorded {}", obs[i], want[i]));
-                }
-            } else {
-                wl = wl.max(d);
-                if d > RESET_LIDAR_TOL {
-                    off += 1;
-                    bad.push(format!("seed {seed} reset ray {}: ours {} recorded {}", i - 19, obs[i], want[i]));
-                }
-            }
-        }
+        let (ws, wl, off) = compare_reset(&obs, &want, &format!("seed {seed}"), &mut bad);
         eprintln!("{seed}  {ws:.2e}     {wl:.2e}     {off}");
     }
     assert!(bad.is_empty(), "{} reset entries disagree:\n{}", bad.len(), bad.join("\n"));

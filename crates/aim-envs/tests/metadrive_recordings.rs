@@ -31,6 +31,11 @@ use aim_envs::metadrive::env::{
 use aim_envs::{Env, Observation};
 use serde_json::Value;
 
+mod common {
+    pub mod reset_obs;
+}
+use common::reset_obs::{compare_reset, RESET_LIDAR_TOL, RESET_STATE_TOL};
+
 fn fixture(name: &str) -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
         .join("../../fixtures/metadrive")
@@ -100,10 +105,6 @@ fn pose(ego: &Value) -> EgoPose {
     }
 }
 
-/// Tolerance of a state entry at reset.
-const RESET_STATE_TOL: f64 = 1e-4;
-/// Tolerance of a lidar ray at reset (0.5 m).
-const RESET_LIDAR_TOL: f64 = 0.01;
 /// Tolerances of a replayed step.
 const REWARD_TOL: f64 = 1e-3;
 const ROUTE_COMPLETION_TOL: f64 = 1e-3;
@@ -127,24 +128,7 @@ fn every_recorded_reset_matches() {
             let seed = rec["seed"].as_u64().expect("seed");
             let obs = vec(&e.reset(Some(seed)).0);
             let want = floats(&rec["reset_obs"]);
-            let mut worst_state = 0.0f64;
-            let mut worst_lidar = 0.0f64;
-            let mut rays_off = 0;
-            for i in 0..259 {
-                let d = (obs[i] as f64 - want[i]).abs();
-                if i < 19 {
-                    worst_state = worst_state.max(d);
-                    if d > RESET_STATE_TOL {
-                        bad.push(format!("seed {seed} (recorded scenario {recorded}) reset entry {i}: ours {} recorded {}", obs[i], want[i]));
-                    }
-                } else {
-                    worst_lidar = worst_lidar.max(d);
-                    if d > RESET_LIDAR_TOL {
-                        rays_off += 1;
-                        bad.push(format!("seed {seed} (recorded scenario {recorded}) reset ray {}: ours {} recorded {}", i - 19, obs[i], want[i]));
-                    }
-                }
-            }
+            let (worst_state, worst_lidar, rays_off) = compare_reset(&obs, &want, &format!("seed {seed} (recorded scenario {recorded})"), &mut bad);
             eprintln!("{seed}  {worst_state:.2e}     {worst_lidar:.2e}     {rays_off}");
         }
     }

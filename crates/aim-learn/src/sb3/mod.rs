@@ -569,14 +569,18 @@ enum Layout {
 impl Sb3Policy {
     /// How observations of `space` map onto the policy's input, or why they cannot.
     fn layout(&self, space: &Space) -> Result<Layout, String> {
-        let shape = match space {
-            Space::Box { shape, .. } => shape.clone(),
-            Space::Discrete { n } => return Err(format!("the environment's observations are Discrete({n})")),
-        };
+        match space {
+            Space::Box { shape, .. } => self.layout_of(shape),
+            Space::Discrete { n } => Err(format!("the environment's observations are Discrete({n})")),
+        }
+    }
+
+    /// [`Self::layout`] for observations of `shape`.
+    fn layout_of(&self, shape: &[usize]) -> Result<Layout, String> {
         if shape == self.obs_shape || (shape.iter().product::<usize>() == self.obs_shape.iter().product::<usize>() && shape.len() == 1 && self.obs_shape.len() == 1) {
             return Ok(Layout::AsIs);
         }
-        if let ([a, b, c], [pc, pa, pb]) = (shape.as_slice(), self.obs_shape.as_slice()) {
+        if let ([a, b, c], [pc, pa, pb]) = (shape, self.obs_shape.as_slice()) {
             if (a, b, c) == (pa, pb, pc) {
                 return Ok(Layout::ChannelFirst { a: *a, b: *b, c: *c });
             }
@@ -618,8 +622,7 @@ impl Sb3Policy {
             Observation::Grid(g) => vec![g.width, g.height, g.channels],
             Observation::Vector(v) => vec![v.len()],
         };
-        let space = Space::Box { shape, low: 0.0, high: 0.0, dtype: aim_envs::Dtype::F32 };
-        let x = match self.layout(&space).unwrap_or(Layout::AsIs) {
+        let x = match self.layout_of(&shape).unwrap_or(Layout::AsIs) {
             Layout::AsIs => raw,
             Layout::ChannelFirst { a, b, c } => {
                 let mut t = vec![0.0f32; raw.len()];
